@@ -1,0 +1,1 @@
+"""Core contracts: data types, interfaces and errors shared by every component."""

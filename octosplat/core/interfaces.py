@@ -1,0 +1,305 @@
+"""The swappable parts of the pipeline as abstract base classes.
+
+Each plugin class sets ``name`` (its registry name, used as ``type:`` in YAML) and ``Config``
+(a :class:`PluginConfig` subclass with ``type: Literal[name]``). The pipeline builds every part
+as ``cls(config, context)``. This module defines contracts only; it imports no implementation.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+from octosplat.core.types import CameraIntrinsics, Frame, Target, Viewpoint
+
+
+class PluginConfig(BaseModel):
+    """Base of every component's config: unknown keys are errors (typos never pass silently)."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+@dataclass
+class BuildContext:
+    """What a component may need beyond its own config when the pipeline builds it.
+
+    Attributes:
+        pipeline: the validated pipeline config (the whole tree), or None in isolation.
+        intrinsics: the camera the pipeline observes with, or None.
+        seed: the run's random seed.
+        device: torch device string (``"cpu"`` or ``"cuda"``).
+        out_dir: the run folder, or None.
+        registry: the plugin registry, for components that build sub-components.
+        shared: free-form objects shared between components (e.g. the scene for oracles).
+    """
+
+    pipeline: Any = None
+    intrinsics: CameraIntrinsics | None = None
+    seed: int = 0
+    device: str = "cpu"
+    out_dir: Any = None
+    registry: Any = None
+    shared: dict[str, Any] = field(default_factory=dict)
+
+
+class Component(abc.ABC):
+    """Common base: a registry name, a config model and the build signature."""
+
+    name: ClassVar[str]
+    Config: ClassVar[type[PluginConfig]]
+
+    def __init__(self, config: PluginConfig, context: BuildContext | None = None) -> None:
+        self.config = config
+        self.context = context or BuildContext()
+
+
+# ----------------------------------------------------------------------------- segmenter
+
+
+@dataclass
+class Segmentation:
+    """Per-pixel semantics.
+
+    Attributes:
+        labels: [H, W] int64 class id (:class:`~octosplat.core.types.SemanticClass`).
+        confidence: [H, W] float32 in [0, 1].
+    """
+
+    labels: np.ndarray
+    confidence: np.ndarray
+
+
+class Segmenter(Component):
+    """Predicts a class and a confidence per pixel from a frame's RGB image."""
+
+    @abc.abstractmethod
+    def segment(self, frame: Frame) -> Segmentation:
+        """Segment ``frame`` (oracles may read ``frame.ground_truth``)."""
+
+
+# ----------------------------------------------------------------------------- occupancy
+
+UNKNOWN, FREE, OCCUPIED = -1, 0, 1
+"""Voxel states, numbered as pyoctomap's ``getLabels`` numbers them."""
+
+
+@dataclass
+class IntegrationStats:
+    """What one :meth:`OccupancyMap.integrate` call did.
+
+    Attributes:
+        points: valid depth pixels used.
+        rejected_depth: pixels ignored for NaN, inf, zero or negative depth.
+        out_of_range: valid pixels beyond ``max_range`` (free space only up to it).
+        clipped: points outside the map's bounds that were clipped (counted, never an error).
+        seconds: wall time of the call.
+    """
+
+    points: int = 0
+    rejected_depth: int = 0
+    out_of_range: int = 0
+    clipped: int = 0
+    seconds: float = 0.0
+
+
+@dataclass
+class RayRuns:
+    """Voxels crossed by each ray up to its first occupied voxel or its range, in CSR form.
+
+    Attributes:
+        offsets: [R + 1] int64; ray ``r`` owns entries ``offsets[r]:offsets[r + 1]``.
+        centers: [V, 3] float64 voxel centres, ordered from the ray origin outwards.
+        state: [V] int8 UNKNOWN / FREE / OCCUPIED.
+        p_occ: [V] float64 occupancy probability (0.5 for unknown voxels).
+        class_probs: [V, 1 + C] float64 categorical distribution, free first then the classes.
+    """
+
+    offsets: np.ndarray
+    centers: np.ndarray
+    state: np.ndarray
+    p_occ: np.ndarray
+    class_probs: np.ndarray
+
+    @property
+    def num_rays(self) -> int:
+        """Number of rays R."""
+        return int(len(self.offsets) - 1)
+
+
+class OccupancyMap(Component):
+    """A (semantic) occupancy map: integrate frames, query states, frontiers, rays, collisions."""
+
+    resolution: float
+
+    @abc.abstractmethod
+    def integrate(self, frame: Frame) -> IntegrationStats:
+        """Insert one segmented frame (hits with their class, free space along the rays)."""
+
+    @abc.abstractmethod
+    def state(self, points: np.ndarray) -> np.ndarray:
+        """[N] int8 UNKNOWN / FREE / OCCUPIED of the voxels containing ``points`` [N, 3]."""
+
+    @abc.abstractmethod
+    def class_probs(self, points: np.ndarray) -> np.ndarray:
+        """[N, 1 + C] categorical distribution (free first) of the voxels containing ``points``."""
+
+    @abc.abstractmethod
+    def frontiers(self) -> np.ndarray:
+        """[M, 3] frontier centroids: free voxels next to occupied and unknown ones, clustered."""
+
+    @abc.abstractmethod
+    def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float) -> RayRuns:
+        """Traverse rays ``origins`` [R, 3], unit ``directions`` [R, 3] up to ``max_range`` m."""
+
+    @abc.abstractmethod
+    def collides(self, points: np.ndarray, radius: float = 0.0) -> np.ndarray:
+        """[N] bool: a sphere of ``radius`` m at each of ``points`` [N, 3] touches occupied or
+        unknown space."""
+
+    def segment_collides(self, start: np.ndarray, end: np.ndarray, radius: float = 0.0) -> bool:
+        """Whether the segment ``start`` -> ``end`` swept by a sphere touches occupied/unknown."""
+        length = float(np.linalg.norm(np.asarray(end) - np.asarray(start)))
+        n = max(2, int(np.ceil(length / (0.5 * self.resolution))) + 1)
+        t = np.linspace(0.0, 1.0, n)[:, None]
+        pts = np.asarray(start)[None] * (1 - t) + np.asarray(end)[None] * t
+        return bool(self.collides(pts, radius).any())
+
+    @abc.abstractmethod
+    def occupied_points(self, label: int | None = None) -> np.ndarray:
+        """[N, 3] centres of occupied voxels, optionally only those whose likeliest class is
+        ``label``."""
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to restore the map (numpy arrays and plain values)."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict`."""
+
+
+# ----------------------------------------------------------------------------- splatting
+
+
+@dataclass
+class RenderOutput:
+    """What every backbone renders for a camera.
+
+    Attributes:
+        rgb: [H, W, 3] float32 colour in [0, 1].
+        depth: [H, W] float32 z-depth in metres (0 where nothing is rendered).
+        semantics: [H, W, C] float32 class probabilities (or scores) per pixel.
+        alpha: [H, W] float32 silhouette (accumulated opacity) in [0, 1].
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    semantics: np.ndarray
+    alpha: np.ndarray
+
+
+class SplatBackbone(Component):
+    """A semantic Gaussian Splatting map optimised from posed, segmented frames."""
+
+    @abc.abstractmethod
+    def add_frame(self, frame: Frame) -> int:
+        """Keep ``frame`` as a keyframe and add Gaussians where it shows new surface; returns
+        the number added (0 for a frame without valid depth)."""
+
+    @abc.abstractmethod
+    def optimize(self, iterations: int) -> dict[str, float]:
+        """Run ``iterations`` mapping steps; returns loss statistics."""
+
+    @abc.abstractmethod
+    def render(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> RenderOutput:
+        """Render colour, depth, semantics and silhouette for a camera."""
+
+    @abc.abstractmethod
+    def points(self, label: int | None = None) -> np.ndarray:
+        """[N, 3] Gaussian centres, optionally only those whose likeliest class is ``label``."""
+
+    @property
+    @abc.abstractmethod
+    def num_gaussians(self) -> int:
+        """Current number of Gaussians."""
+
+    @abc.abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to restore the map and its optimiser."""
+
+    @abc.abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict`."""
+
+
+# ----------------------------------------------------------------------------- gains, planner
+
+
+class GainMetric(Component):
+    """Scores candidate viewpoints against an occupancy map."""
+
+    @abc.abstractmethod
+    def score(
+        self,
+        occupancy: OccupancyMap,
+        viewpoints: Sequence[Viewpoint],
+        targets: Sequence[Target] | None = None,
+    ) -> np.ndarray:
+        """[N] float64 gain of each viewpoint (``targets[vp.target_id]`` is its target)."""
+
+
+class Planner(Component):
+    """Chooses the next viewpoints to execute from scored candidates."""
+
+    @abc.abstractmethod
+    def plan(self, candidates: Sequence[Viewpoint], current: Viewpoint) -> list[Viewpoint]:
+        """The viewpoints to execute next, in order (``candidates[i].gain`` is set)."""
+
+
+# ----------------------------------------------------------------------------- scene, executor
+
+
+class Scene(Component):
+    """A world that can be observed: a simulator, or a live robot's camera stream."""
+
+    @abc.abstractmethod
+    def observe(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """The frame a camera at ``T_world_cam`` sees now."""
+
+    def base_waypoints(self) -> list[np.ndarray]:
+        """Mobile-base poses [4, 4] along the row, in visiting order (empty if not known)."""
+        return []
+
+
+class Executor(Component):
+    """Moves the camera to a viewpoint and returns what it sees there."""
+
+    @abc.abstractmethod
+    def execute(self, viewpoint: Viewpoint) -> Frame | None:
+        """Move to ``viewpoint`` and observe; None when the motion failed."""
+
+
+class Transport(Component):
+    """Moves frames in and commands out (in-process, Zenoh, ROS 2)."""
+
+    @abc.abstractmethod
+    def frames(self) -> Iterator[Frame]:
+        """Frames as they arrive."""
+
+    @abc.abstractmethod
+    def send_joint_goal(self, joints: np.ndarray, names: Sequence[str]) -> None:
+        """Command the arm to a joint configuration [6], radians."""
+
+    def close(self) -> None:
+        """Release connections."""
+
+    def __enter__(self) -> Transport:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,319 @@
+"""Shared data types: camera intrinsics, RGB-D frames, viewpoints and targets.
+
+Every array documents its shape, dtype, unit and frame. Frames validate themselves on
+construction so that malformed data is rejected at the boundary, not deep inside a map.
+
+Conventions:
+    * Camera axes are OpenCV's: x right, y down, z forward (optical axis).
+    * ``T_world_cam`` [4, 4] float64 maps camera coordinates to world coordinates.
+    * Depth is metric z-depth along the optical axis, in metres; 0, negative, NaN or inf
+      marks a pixel without a measurement.
+    * Pixel ``(u, v)`` has its centre at continuous image coordinates ``(u + 0.5, v + 0.5)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from octosplat.core.errors import FrameError, ValidationError
+
+
+class SemanticClass(IntEnum):
+    """The semantic classes of the method: fruit is the target, background is pruned."""
+
+    BACKGROUND = 0
+    FRUIT = 1
+    LEAF = 2
+
+
+NUM_CLASSES = len(SemanticClass)
+CLASS_NAMES = tuple(c.name.lower() for c in SemanticClass)
+
+ROTATION_TOLERANCE = 1e-4
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """A pinhole camera without distortion.
+
+    Attributes:
+        width: image width in pixels.
+        height: image height in pixels.
+        fx: focal length along x, pixels.
+        fy: focal length along y, pixels.
+        cx: principal point x, pixels, in continuous image coordinates where pixel ``u``
+            covers ``[u, u + 1)`` and has its centre at ``u + 0.5`` (gsplat's convention):
+            a camera point projects to ``u = fx * x / z + cx``.
+        cy: principal point y, pixels, same convention.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
+                raise ValidationError(f"intrinsics.{name}", v, "a positive integer")
+        for name in ("fx", "fy"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValidationError(f"intrinsics.{name}", v, "a finite focal length > 0")
+        for name, limit in (("cx", self.width), ("cy", self.height)):
+            v = getattr(self, name)
+            if not np.isfinite(v) or not (0.0 <= v <= limit):
+                raise ValidationError(f"intrinsics.{name}", v, f"a value in [0, {limit}]")
+
+    @classmethod
+    def from_fov(cls, width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
+        """Intrinsics with square pixels, the principal point at the centre and a horizontal FOV."""
+        f = 0.5 * width / np.tan(np.deg2rad(hfov_deg) / 2.0)
+        return cls(width, height, float(f), float(f), width / 2.0, height / 2.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        """The [3, 3] float64 camera matrix."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    def scaled(self, width: int, height: int) -> CameraIntrinsics:
+        """The same camera resampled to another resolution."""
+        sx, sy = width / self.width, height / self.height
+        return CameraIntrinsics(
+            width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy
+        )
+
+
+def check_rigid(T: np.ndarray, field_name: str) -> np.ndarray:
+    """Return ``T`` as [4, 4] float64 if it is a finite rigid transform, else raise.
+
+    Raises:
+        ValidationError: naming ``field_name`` when the shape is wrong, a value is not finite,
+            the last row is not ``[0, 0, 0, 1]`` or the rotation is not orthonormal with det +1.
+    """
+    T = np.asarray(T)
+    if T.shape != (4, 4):
+        raise ValidationError(field_name, f"shape {T.shape}", "a [4, 4] rigid transform")
+    if not np.issubdtype(T.dtype, np.floating):
+        raise ValidationError(field_name, f"dtype {T.dtype}", "a floating-point matrix")
+    T = T.astype(np.float64)
+    if not np.all(np.isfinite(T)):
+        raise ValidationError(field_name, "non-finite entries", "finite values")
+    if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise ValidationError(field_name, f"last row {T[3].tolist()}", "[0, 0, 0, 1]")
+    R = T[:3, :3]
+    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if err > ROTATION_TOLERANCE:
+        raise ValidationError(
+            field_name, f"rotation with |R^T R - I| = {err:.2e}", "an orthonormal rotation"
+        )
+    det = float(np.linalg.det(R))
+    if det < 0:
+        raise ValidationError(field_name, f"rotation with det {det:.3f}", "det +1 (no reflection)")
+    return T
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Noise-free annotations a simulator attaches to a frame (never used for mapping).
+
+    Attributes:
+        labels: [H, W] int64 true semantic class per pixel.
+        instances: [H, W] int64 object instance id per pixel, -1 where nothing was hit.
+        depth: [H, W] float32 noise-free depth in metres, 0 where nothing was hit.
+    """
+
+    labels: np.ndarray
+    instances: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One RGB-D observation with its pose, optionally with segmentation.
+
+    Attributes:
+        rgb: [H, W, 3] uint8 colour image.
+        depth: [H, W] float32 z-depth in metres; invalid pixels are 0, negative, NaN or inf.
+        intrinsics: the pinhole camera; its width and height must equal W and H.
+        T_world_cam: [4, 4] float64 rigid transform, OpenCV camera axes to world.
+        timestamp: seconds.
+        labels: [H, W] int64 semantic class per pixel (:class:`SemanticClass`) or None.
+        confidence: [H, W] float32 segmentation confidence in [0, 1] or None.
+        ground_truth: simulator annotations or None.
+        frame_id: running index of the frame in its source.
+
+    Raises:
+        FrameError: on construction, naming the field, when shapes disagree, a dtype is wrong,
+            labels are out of range, confidence is outside [0, 1] or the pose is not rigid.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    T_world_cam: np.ndarray
+    timestamp: float = 0.0
+    labels: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    ground_truth: GroundTruth | None = None
+    frame_id: int = 0
+    extras: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        rgb = np.asarray(self.rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise FrameError("frame.rgb", f"shape {rgb.shape}", "[H, W, 3]")
+        if rgb.dtype != np.uint8:
+            raise FrameError("frame.rgb", f"dtype {rgb.dtype}", "uint8")
+        H, W = rgb.shape[:2]
+        if H == 0 or W == 0:
+            raise FrameError("frame.rgb", f"shape {rgb.shape}", "a non-empty image")
+        if not isinstance(self.intrinsics, CameraIntrinsics):
+            raise FrameError("frame.intrinsics", type(self.intrinsics).__name__, "CameraIntrinsics")
+        if (self.intrinsics.width, self.intrinsics.height) != (W, H):
+            raise FrameError(
+                "frame.intrinsics",
+                f"{self.intrinsics.width}x{self.intrinsics.height}",
+                f"the image size {W}x{H}",
+            )
+        depth = np.asarray(self.depth)
+        if depth.shape != (H, W):
+            raise FrameError("frame.depth", f"shape {depth.shape}", f"[{H}, {W}] like frame.rgb")
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise FrameError("frame.depth", f"dtype {depth.dtype}", "float32 metres")
+        object.__setattr__(self, "rgb", rgb)
+        object.__setattr__(self, "depth", depth.astype(np.float32, copy=False))
+        try:
+            T = check_rigid(self.T_world_cam, "frame.T_world_cam")
+        except ValidationError as e:
+            raise FrameError(e.field, e.value, e.expected) from None
+        object.__setattr__(self, "T_world_cam", T)
+        if not np.isfinite(self.timestamp):
+            raise FrameError("frame.timestamp", self.timestamp, "a finite number of seconds")
+        if self.labels is not None:
+            object.__setattr__(self, "labels", _check_labels(self.labels, (H, W), "frame.labels"))
+        if self.confidence is not None:
+            conf = np.asarray(self.confidence)
+            if conf.shape != (H, W):
+                raise FrameError("frame.confidence", f"shape {conf.shape}", f"[{H}, {W}]")
+            if not np.issubdtype(conf.dtype, np.floating):
+                raise FrameError("frame.confidence", f"dtype {conf.dtype}", "float32 in [0, 1]")
+            if not np.all(np.isfinite(conf)) or conf.min() < 0.0 or conf.max() > 1.0:
+                raise FrameError("frame.confidence", "values outside [0, 1]", "finite values in [0, 1]")
+            object.__setattr__(self, "confidence", conf.astype(np.float32, copy=False))
+        if (self.labels is None) != (self.confidence is None):
+            raise FrameError(
+                "frame.confidence", "labels without confidence (or the reverse)", "both or neither"
+            )
+
+    @property
+    def height(self) -> int:
+        """Image height H in pixels."""
+        return int(self.rgb.shape[0])
+
+    @property
+    def width(self) -> int:
+        """Image width W in pixels."""
+        return int(self.rgb.shape[1])
+
+    @property
+    def camera_center(self) -> np.ndarray:
+        """[3] float64 camera position in world coordinates, metres."""
+        return self.T_world_cam[:3, 3].copy()
+
+    def valid_depth_mask(self, max_range: float | None = None) -> np.ndarray:
+        """[H, W] bool: finite depth > 0 and, when given, <= ``max_range`` metres."""
+        d = self.depth
+        with np.errstate(invalid="ignore"):
+            mask = np.isfinite(d) & (d > 0.0)
+            if max_range is not None:
+                mask &= d <= max_range
+        return mask
+
+    def with_segmentation(self, labels: np.ndarray, confidence: np.ndarray) -> Frame:
+        """A copy of this frame carrying ``labels`` [H, W] and ``confidence`` [H, W]."""
+        return dataclasses.replace(self, labels=labels, confidence=confidence)
+
+    def backproject(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """World points [N, 3] float64 of the pixels in ``mask`` (default: valid depth)."""
+        if mask is None:
+            mask = self.valid_depth_mask()
+        v, u = np.nonzero(mask)
+        z = self.depth[v, u].astype(np.float64)
+        k = self.intrinsics
+        x = (u + 0.5 - k.cx) / k.fx * z
+        y = (v + 0.5 - k.cy) / k.fy * z
+        pts = np.stack([x, y, z], axis=1)
+        return pts @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+
+
+def _check_labels(labels: np.ndarray, shape: tuple[int, int], name: str) -> np.ndarray:
+    labels = np.asarray(labels)
+    if labels.shape != shape:
+        raise FrameError(name, f"shape {labels.shape}", f"[{shape[0]}, {shape[1]}]")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise FrameError(name, f"dtype {labels.dtype}", "an integer class id per pixel")
+    if labels.size and (labels.min() < 0 or labels.max() >= NUM_CLASSES):
+        raise FrameError(
+            name, f"values in [{labels.min()}, {labels.max()}]", f"class ids in [0, {NUM_CLASSES - 1}]"
+        )
+    return labels.astype(np.int64, copy=False)
+
+
+@dataclass
+class Viewpoint:
+    """A candidate or executed camera pose.
+
+    Attributes:
+        T_world_cam: [4, 4] float64 camera pose (OpenCV axes to world).
+        kind: ``"exploitation"`` (around a fruit target), ``"exploration"`` (around a frontier),
+            ``"bootstrap"`` (row-prior plane) or ``"current"``.
+        target_id: index of the target it looks at, or None.
+        joints: [6] float64 arm joint configuration in radians, relative to the mobile base,
+            or None until reachability has projected it.
+        gain: information gain (normalised within its kind once scored).
+        T_world_base: [4, 4] float64 pose of the mobile base the joints refer to, or None.
+    """
+
+    T_world_cam: np.ndarray
+    kind: str = "exploration"
+    target_id: int | None = None
+    joints: np.ndarray | None = None
+    gain: float = 0.0
+    T_world_base: np.ndarray | None = None
+
+    @property
+    def position(self) -> np.ndarray:
+        """[3] camera position in world coordinates, metres."""
+        return np.asarray(self.T_world_cam)[:3, 3]
+
+    @property
+    def direction(self) -> np.ndarray:
+        """[3] unit optical axis (camera +z) in world coordinates."""
+        return np.asarray(self.T_world_cam)[:3, 2]
+
+
+@dataclass
+class Target:
+    """A region worth looking at: a fruit cluster or a frontier centroid.
+
+    Attributes:
+        centroid: [3] float64 world position, metres.
+        extent: [3] float64 axis-aligned bounding-box size, metres.
+        num_points: number of Gaussians or voxels in the cluster.
+        kind: ``"fruit"`` or ``"frontier"``.
+    """
+
+    centroid: np.ndarray
+    extent: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    num_points: int = 0
+    kind: str = "fruit"

@@ -1,0 +1,1 @@
+"""Registers the gains components of the core distribution (none yet)."""

@@ -1,0 +1,1 @@
+"""Registers the occupancy components of the core distribution (none yet)."""

@@ -1,0 +1,1 @@
+"""Registers the planning components of the core distribution (none yet)."""

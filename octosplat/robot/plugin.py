@@ -1,0 +1,1 @@
+"""Registers the robot components of the core distribution (none yet)."""

@@ -1,0 +1,1 @@
+"""Registers the sim components of the core distribution (none yet)."""

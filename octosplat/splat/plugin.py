@@ -1,0 +1,1 @@
+"""Registers the splat components of the core distribution (none yet)."""

@@ -1,0 +1,1 @@
+"""Registers the transport components of the core distribution (none yet)."""

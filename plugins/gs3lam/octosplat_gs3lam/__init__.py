@@ -1,0 +1,1 @@
+"""GS3LAM-style feature + decoder semantic backbone for OctoSplat."""

@@ -1,0 +1,1 @@
+"""Entry point of the gs3lam plugin: registers its components with OctoSplat."""

@@ -1,0 +1,1 @@
+"""Segmenters for OctoSplat: oracle, noisy oracle, colour thresholds and a learned pixel classifier."""

@@ -1,0 +1,1 @@
+"""Entry point of the segmenters plugin: registers its components with OctoSplat."""

@@ -1,0 +1,1 @@
+"""SGS-SLAM-style isotropic semantic Gaussian Splatting backbone for OctoSplat."""

@@ -1,0 +1,1 @@
+"""Entry point of the sgs plugin: registers its components with OctoSplat."""

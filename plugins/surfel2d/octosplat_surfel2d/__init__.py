@@ -1,0 +1,1 @@
+"""2DGS surfel backbone for OctoSplat."""

@@ -1,0 +1,1 @@
+"""Entry point of the surfel2d plugin: registers its components with OctoSplat."""
