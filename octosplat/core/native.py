@@ -1,0 +1,85 @@
+"""Build and load the compiled CPU kernels (C++ torch extensions) on first use.
+
+Kernels are compiled with the machine's C++ compiler through ``torch.utils.cpp_extension``
+(ninja), once per source version, into a cache folder; later processes load the cached
+library. ``octosplat doctor --build`` compiles them ahead of time. This module only builds;
+callers keep a pure-PyTorch reference to fall back to when a build is impossible.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import platform
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+_LOCK = threading.Lock()
+_LOADED: dict[str, Any] = {}
+_FAILED: dict[str, str] = {}
+
+
+def cache_root() -> Path:
+    """Folder the compiled kernels live in (``OCTOSPLAT_CACHE`` or ``~/.cache/octosplat``)."""
+    root = os.environ.get("OCTOSPLAT_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "octosplat"
+
+
+def _cflags() -> list[str]:
+    flags = ["-O3", "-std=c++17", "-fopenmp", "-DNDEBUG"]
+    machine = platform.machine().lower()
+    if machine in ("x86_64", "amd64") and os.environ.get("OCTOSPLAT_NATIVE_ARCH", "1") == "1":
+        flags.append("-march=native")
+    elif machine in ("aarch64", "arm64"):
+        flags.append("-mcpu=native")
+    return flags
+
+
+def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any:
+    """Compile (if needed) and import the extension ``name`` built from ``sources``.
+
+    The build folder is keyed by a hash of the sources, the compiler flags, the Python and the
+    torch versions, so an edited kernel is rebuilt and an unchanged one is loaded from cache.
+
+    Raises:
+        RuntimeError: when the compiler or ninja is missing or compilation fails; the message
+            carries the compiler output's last lines.
+    """
+    with _LOCK:
+        if name in _LOADED:
+            return _LOADED[name]
+        if name in _FAILED:
+            raise RuntimeError(_FAILED[name])
+        import torch
+        from torch.utils import cpp_extension
+
+        digest = hashlib.sha256()
+        for src in sources:
+            digest.update(Path(src).read_bytes())
+        flags = _cflags()
+        digest.update(" ".join(flags).encode())
+        digest.update(f"{sys.version_info[:2]}{torch.__version__}{platform.machine()}".encode())
+        tag = digest.hexdigest()[:12]
+        build_dir = cache_root() / "ext" / f"{name}_{tag}"
+        build_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            module = cpp_extension.load(
+                name=f"{name}_{tag}",
+                sources=[str(s) for s in sources],
+                extra_cflags=flags,
+                extra_ldflags=["-fopenmp"],
+                build_directory=str(build_dir),
+                verbose=verbose,
+            )
+        except Exception as e:  # compiler missing, ninja missing, or a build error
+            text = str(e).strip().splitlines()
+            msg = f"building the {name} kernel failed: " + " | ".join(text[-8:])
+            _FAILED[name] = msg
+            raise RuntimeError(msg) from e
+        _LOADED[name] = module
+        return module
