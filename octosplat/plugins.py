@@ -120,11 +120,7 @@ class Registry:
                 self.manager.unregister(name=info.name)
             info.error = f"invalid hook: {e}"
             return
-        unknown = [
-            hc.name
-            for hc in self.manager.get_hookcallers(module) or []
-            if not hc.has_spec()
-        ]
+        unknown = [hc.name for hc in self.manager.get_hookcallers(module) or [] if not hc.has_spec()]
         if unknown:
             self.manager.unregister(name=info.name)
             info.error = "unknown hook(s): " + ", ".join(sorted(unknown))

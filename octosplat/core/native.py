@@ -83,3 +83,25 @@ def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any
             raise RuntimeError(msg) from e
         _LOADED[name] = module
         return module
+
+
+# Modules that own compiled kernels; each calls register_kernel() when imported.
+KERNEL_MODULES = ("octosplat.splat.rasterizer", "octosplat.occupancy")
+_KERNELS: dict[str, Any] = {}
+
+
+def register_kernel(name: str, build: Any) -> None:
+    """Make ``build()`` (which compiles and loads kernel ``name``) known to ``octosplat doctor``."""
+    _KERNELS[name] = build
+
+
+def registered_kernels() -> dict[str, Any]:
+    """Kernel name -> build function, after importing every module that owns kernels."""
+    import importlib
+
+    for module in KERNEL_MODULES:
+        try:
+            importlib.import_module(module)
+        except ImportError as e:
+            log.debug("kernel module %s not importable: %s", module, e)
+    return dict(_KERNELS)

@@ -81,16 +81,12 @@ class CameraIntrinsics:
     @property
     def K(self) -> np.ndarray:
         """The [3, 3] float64 camera matrix."""
-        return np.array(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
-        )
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
     def scaled(self, width: int, height: int) -> CameraIntrinsics:
         """The same camera resampled to another resolution."""
         sx, sy = width / self.width, height / self.height
-        return CameraIntrinsics(
-            width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy
-        )
+        return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
 
 
 def check_rigid(T: np.ndarray, field_name: str) -> np.ndarray:
@@ -113,9 +109,7 @@ def check_rigid(T: np.ndarray, field_name: str) -> np.ndarray:
     R = T[:3, :3]
     err = float(np.abs(R.T @ R - np.eye(3)).max())
     if err > ROTATION_TOLERANCE:
-        raise ValidationError(
-            field_name, f"rotation with |R^T R - I| = {err:.2e}", "an orthonormal rotation"
-        )
+        raise ValidationError(field_name, f"rotation with |R^T R - I| = {err:.2e}", "an orthonormal rotation")
     det = float(np.linalg.det(R))
     if det < 0:
         raise ValidationError(field_name, f"rotation with det {det:.3f}", "det +1 (no reflection)")

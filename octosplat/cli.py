@@ -1,0 +1,170 @@
+"""The ``octosplat`` command line: plugins, config, doctor, and the commands plugins add.
+
+User errors (bad config, unknown plugin, bad input) print one clear message per problem and
+exit with status 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+import yaml
+
+from octosplat import __version__
+from octosplat.core.errors import OctoSplatError
+
+log = logging.getLogger("octosplat")
+
+
+def _console():
+    from rich.console import Console
+
+    return Console(stderr=False, highlight=False)
+
+
+def cmd_plugins(args: argparse.Namespace) -> int:
+    """List plugin distributions, versions and what each registered."""
+    from octosplat.plugins import get_registry
+
+    registry = get_registry()
+    infos = [p.as_dict() for p in registry.plugins.values()]
+    if args.json:
+        print(json.dumps({"plugins": infos}, indent=2))
+        return 0
+    from rich.table import Table
+
+    table = Table(title=f"octosplat {__version__}: plugins")
+    for col in ("plugin", "distribution", "version", "registered"):
+        table.add_column(col)
+    for p in infos:
+        reg = "; ".join(f"{k}: {', '.join(v)}" for k, v in p["registered"].items()) or "-"
+        if p["error"]:
+            reg = f"[red]not loaded: {p['error']}[/red]"
+        table.add_row(p["name"], p["distribution"], p["version"], reg)
+    _console().print(table)
+    return 0
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    """Print the resolved pipeline config as YAML."""
+    from octosplat.config import dump_config, load_config
+
+    cfg = load_config(args.config, args.set)
+    sys.stdout.write(yaml.safe_dump(dump_config(cfg), sort_keys=False))
+    return 0
+
+
+def cmd_config_validate(args: argparse.Namespace) -> int:
+    """Validate configs; report every problem."""
+    from octosplat.config import load_config
+
+    status = 0
+    for path in args.config:
+        try:
+            load_config(path, args.set)
+            print(f"{path}: ok")
+        except OctoSplatError as e:
+            print(str(e), file=sys.stderr)
+            status = 2
+    return status
+
+
+def cmd_config_schema(args: argparse.Namespace) -> int:
+    """Print the JSON Schema of the pipeline config (for editors' YAML validation)."""
+    from octosplat.config.schema import pipeline_schema
+
+    text = json.dumps(pipeline_schema(), indent=2)
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+    else:
+        print(text)
+    return 0
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    """Report the environment and build the compiled kernels ahead of time."""
+    import platform
+
+    import torch
+
+    print(f"octosplat {__version__}, Python {platform.python_version()}, {platform.machine()}")
+    print(f"torch {torch.__version__}, CUDA available: {torch.cuda.is_available()}")
+    status = 0
+    if args.build:
+        from octosplat.core import native
+
+        for name, builder in native.registered_kernels().items():
+            try:
+                builder()
+                print(f"kernel {name}: built ({native.cache_root()})")
+            except Exception as e:  # report every kernel, then fail
+                print(f"kernel {name}: FAILED: {e}", file=sys.stderr)
+                status = 1
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser, including sub-commands added by plugins."""
+    parser = argparse.ArgumentParser(
+        prog="octosplat", description="Active semantic 3D mapping for horticultural robots."
+    )
+    parser.add_argument("--version", action="version", version=f"octosplat {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="More logging (-vv: debug).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("plugins", help="List installed plugins and what they register.")
+    p.add_argument("--json", action="store_true", help="Print JSON.")
+    p.set_defaults(func=cmd_plugins)
+
+    cfg = sub.add_parser("config", help="Show, validate or describe pipeline configs.")
+    csub = cfg.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    show = csub.add_parser("show", help="Print the resolved config.")
+    show.add_argument("config", help="Pipeline YAML file.")
+    show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
+    show.set_defaults(func=cmd_config_show)
+    val = csub.add_parser("validate", help="Validate configs.")
+    val.add_argument("config", nargs="+", help="Pipeline YAML file(s).")
+    val.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
+    val.set_defaults(func=cmd_config_validate)
+    sch = csub.add_parser("schema", help="Print the JSON Schema of pipeline configs.")
+    sch.add_argument("--out", help="Write to this file instead of stdout.")
+    sch.set_defaults(func=cmd_config_schema)
+
+    doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")
+    doc.add_argument("--build", action="store_true", help="Compile every CPU kernel now.")
+    doc.set_defaults(func=cmd_doctor)
+
+    from octosplat.plugins import get_registry
+
+    get_registry().add_commands(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``octosplat`` console script."""
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.verbose:
+            logging.getLogger().setLevel(logging.DEBUG if args.verbose > 1 else logging.INFO)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0
+        return int(args.func(args) or 0)
+    except OctoSplatError as e:
+        print(f"error: {e}" if "\n" not in str(e) else f"error:\n{e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

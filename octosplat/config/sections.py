@@ -1,0 +1,99 @@
+"""Config models of the pipeline sections the core owns: camera, mission, evaluation, output.
+
+Plugin sections (scene, segmenter, occupancy, backbone, gains, planner, transport, executor)
+come from the registry; see :mod:`octosplat.config.pipeline`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from octosplat.core.interfaces import PluginConfig
+from octosplat.core.types import CameraIntrinsics
+
+
+class CameraConfig(PluginConfig):
+    """The pinhole RGB-D camera on the arm's flange (OpenCV axes)."""
+
+    width: int = Field(640, gt=0, description="Image width in pixels.")
+    height: int = Field(480, gt=0, description="Image height in pixels.")
+    hfov_deg: float = Field(
+        60.0, gt=0, lt=180, description="Horizontal field of view in degrees; sets fx/fy when they are null."
+    )
+    fx: float | None = Field(None, gt=0, description="Focal length x in pixels (null: from hfov_deg).")
+    fy: float | None = Field(None, gt=0, description="Focal length y in pixels (null: equal to fx).")
+    cx: float | None = Field(None, ge=0, description="Principal point x in pixels (null: width / 2).")
+    cy: float | None = Field(None, ge=0, description="Principal point y in pixels (null: height / 2).")
+    max_depth: float = Field(
+        3.0, gt=0, description="Sensor's maximum depth in metres; farther reads as missing."
+    )
+
+    @model_validator(mode="after")
+    def _principal_point_inside(self) -> CameraConfig:
+        if self.cx is not None and self.cx > self.width:
+            raise ValueError(f"cx = {self.cx} lies outside the image width {self.width}")
+        if self.cy is not None and self.cy > self.height:
+            raise ValueError(f"cy = {self.cy} lies outside the image height {self.height}")
+        return self
+
+    def intrinsics(self) -> CameraIntrinsics:
+        """The :class:`CameraIntrinsics` this section describes."""
+        base = CameraIntrinsics.from_fov(self.width, self.height, self.hfov_deg)
+        fx = self.fx if self.fx is not None else base.fx
+        fy = self.fy if self.fy is not None else fx
+        cx = self.cx if self.cx is not None else self.width / 2.0
+        cy = self.cy if self.cy is not None else self.height / 2.0
+        return CameraIntrinsics(self.width, self.height, fx, fy, cx, cy)
+
+
+class MissionConfig(PluginConfig):
+    """What one run does: which waypoints, how many viewpoints, seed and device."""
+
+    waypoints: list[int] | None = Field(
+        None, description="Indices of the base waypoints to visit (null: all of the scene's, six per row)."
+    )
+    viewpoints_per_waypoint: int = Field(
+        12, ge=1, description="Successful viewpoints to observe at each waypoint (the paper's 12)."
+    )
+    max_failures_per_waypoint: int = Field(
+        12, ge=0, description="Failed motions or rejected frames tolerated at a waypoint before moving on."
+    )
+    seed: int = Field(0, description="Seed of every random choice in the run.")
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="Torch device for splatting: auto picks CUDA when present."
+    )
+    threads: int | None = Field(None, ge=1, description="CPU threads for torch (null: all cores).")
+    parallel_mapping: bool = Field(
+        True,
+        description="Integrate occupancy and map splats concurrently (the paper's Parallel Mapping).",
+    )
+
+
+class EvalConfig(PluginConfig):
+    """Evaluation against the scene's ground truth at the end of a run (simulation only)."""
+
+    enabled: bool = Field(True, description="Evaluate when the scene has ground truth.")
+    threshold: float = Field(0.01, gt=0, description="Distance threshold in metres for precision/recall/F1.")
+    novel_views: int = Field(
+        8, ge=0, description="Held-out novel-view poses rendered for PSNR/SSIM/depth/mIoU."
+    )
+    dbscan_eps: float = Field(
+        0.02, gt=0, description="DBSCAN radius in metres for fruit clusters (phenotyping)."
+    )
+    dbscan_min_samples: int = Field(10, ge=1, description="DBSCAN minimum points per fruit cluster.")
+    fruit_probability: float = Field(
+        0.5, ge=0, le=1, description="A Gaussian counts as fruit when its fruit probability exceeds this."
+    )
+
+
+class OutputConfig(PluginConfig):
+    """What a run writes into its folder."""
+
+    dir: str = Field("runs/latest", description="Run folder (``--out`` overrides it).")
+    checkpoint: bool = Field(True, description="Save the run state atomically after every viewpoint.")
+    gaussians_ply: bool = Field(True, description="Write gaussians.ply (standard 3DGS layout).")
+    report: bool = Field(True, description="Write report.md with figures.")
+    record: str | None = Field(None, description="Record every observation to this rosbag2/MCAP bag path.")
+    progress: bool = Field(True, description="Show a progress bar on a terminal.")
