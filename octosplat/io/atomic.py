@@ -313,7 +313,7 @@ def remove_stale_temp_files(folder: str | os.PathLike[str], older_than_s: float 
     now = time.time()
     removed = 0
     for p in Path(folder).glob(f".*{TEMP_SUFFIX}"):
-        parts = p.name[1:-len(TEMP_SUFFIX)].rsplit(".", 1)
+        parts = p.name[1 : -len(TEMP_SUFFIX)].rsplit(".", 1)
         if len(parts) != 2 or len(parts[1]) != 12 or not all(c in "0123456789abcdef" for c in parts[1]):
             continue
         try:

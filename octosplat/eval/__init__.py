@@ -1,0 +1,5 @@
+"""Evaluation of a run: reconstruction and novel-view metrics, phenotyping, and the run report.
+
+Submodules: :mod:`~octosplat.eval.geometry`, :mod:`~octosplat.eval.views`,
+:mod:`~octosplat.eval.phenotyping`, :mod:`~octosplat.eval.report`.
+"""
