@@ -1,0 +1,117 @@
+"""Synthetic Gaussian scenes for the rasterizer's tests and benchmark (deterministic, seeded).
+
+``random_scene`` scatters Gaussians around and outside a camera frustum; ``plant_row_scene``
+puts ~1 px Gaussians on a plant-row-like surface 0.4-1.0 m away (the mapping workload).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from octosplat.core.geometry import invert, look_at
+
+
+def pinhole_K(width: int, height: int, focal: float | None = None) -> torch.Tensor:
+    """[3, 3] intrinsics with focal ``focal`` px (default 525 * W / 640) and a centred principal point."""
+    f = 525.0 * width / 640.0 if focal is None else focal
+    return torch.tensor([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+
+
+def _viewmat(eye: tuple[float, float, float], target: tuple[float, float, float]) -> torch.Tensor:
+    T_world_cam = look_at(np.array(eye), np.array(target))
+    return torch.from_numpy(invert(T_world_cam))
+
+
+def _to_world(p_cam: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:
+    T_world_cam = torch.linalg.inv(viewmat)
+    return p_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
+def random_scene(
+    n: int,
+    d: int,
+    width: int,
+    height: int,
+    *,
+    anisotropic: bool = True,
+    seed: int = 0,
+    dtype: torch.dtype = torch.float64,
+    depth_range: tuple[float, float] = (0.5, 2.0),
+    spread: float = 1.3,
+    scale_range: tuple[float, float] = (0.01, 0.06),
+    opacity_range: tuple[float, float] = (0.05, 0.95),
+) -> dict[str, Any]:
+    """Gaussians at random depths inside and (with ``spread`` > 1) partly outside the frustum.
+
+    Returns:
+        keyword arguments for ``rasterize``: means [N, 3], scales [N, 3], quats [N, 4] or None,
+        opacities [N], features [N, D], viewmat [4, 4], K [3, 3], width, height.
+    """
+    g = torch.Generator().manual_seed(seed)
+    K = pinhole_K(width, height, focal=0.9 * width)
+    viewmat = _viewmat((0.3, -1.5, 0.8), (0.0, 0.0, 0.6))
+
+    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
+        return lo + (hi - lo) * torch.rand(*shape, generator=g, dtype=torch.float64)
+
+    z = uniform(*depth_range, n)
+    u = uniform(-(spread - 1) / 2 * width, (spread + 1) / 2 * width, n)
+    v = uniform(-(spread - 1) / 2 * height, (spread + 1) / 2 * height, n)
+    p_cam = torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], dim=-1)
+    log_lo, log_hi = math.log(scale_range[0]), math.log(scale_range[1])
+    if anisotropic:
+        scales = torch.exp(uniform(log_lo, log_hi, n, 3))
+        quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
+    else:
+        scales = torch.exp(uniform(log_lo, log_hi, n, 1)).expand(n, 3).clone()
+        quats = None
+    scene = {
+        "means": _to_world(p_cam, viewmat),
+        "scales": scales,
+        "quats": quats,
+        "opacities": uniform(*opacity_range, n),
+        "features": torch.rand(n, d, generator=g, dtype=torch.float64),
+        "viewmat": viewmat,
+        "K": K,
+        "width": width,
+        "height": height,
+    }
+    return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
+
+
+def plant_row_scene(
+    n: int, width: int, height: int, *, d: int = 6, seed: int = 0, dtype: torch.dtype = torch.float32
+) -> dict[str, Any]:
+    """Isotropic Gaussians on a plant-row-like height field seen by a 525 * W / 640 px camera.
+
+    Ground at 0.55-1.0 m from the camera, plant bumps up to 0.15 m closer, 1 cm depth jitter;
+    every centre projects into the image. Radius = depth / f (about 1 px), opacity 0.5, features
+    uniform in [0, 1). Returns ``rasterize`` keyword arguments (quats None, scales [N, 3]).
+    """
+    g = torch.Generator().manual_seed(seed)
+    K = pinhole_K(width, height)
+    f = float(K[0, 0])
+    u = torch.rand(n, generator=g, dtype=torch.float64) * width
+    v = torch.rand(n, generator=g, dtype=torch.float64) * height
+    un, vn = u / width, v / height
+    ground = 0.55 + 0.45 * vn
+    bumps = 0.15 * torch.clamp(torch.sin(2 * math.pi * 3 * un) * torch.cos(2 * math.pi * 2 * vn), min=0)
+    z = ground - bumps + 0.01 * torch.randn(n, generator=g, dtype=torch.float64)
+    p_cam = torch.stack([(u - K[0, 2]) / f * z, (v - K[1, 2]) / f * z, z], dim=-1)
+    viewmat = _viewmat((0.0, -0.7, 0.6), (0.0, 0.0, 0.2))
+    scene = {
+        "means": _to_world(p_cam, viewmat),
+        "scales": (z / f)[:, None].expand(n, 3).clone(),
+        "quats": None,
+        "opacities": torch.full((n,), 0.5, dtype=torch.float64),
+        "features": torch.rand(n, d, generator=g, dtype=torch.float64),
+        "viewmat": viewmat,
+        "K": K,
+        "width": width,
+        "height": height,
+    }
+    return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
