@@ -1,0 +1,164 @@
+"""Image losses of the mapping objective: L1, differentiable SSIM and their masked, weighted forms.
+
+Pure functions on [H, W, C] (or [H, W]) float tensors; they know nothing about Gaussians.
+
+Masks and weights follow one rule everywhere: ``mask`` [H, W] (bool) selects the pixels a loss is
+averaged over, and ``pixel_weight`` [H, W] multiplies each pixel's loss without being normalised
+away. So ``l1(pred, target, mask=F)`` is the mean error over the pixels of F, and
+``l1(pred, target, pixel_weight=conf ** 2)`` is the mean over all pixels of ``conf^2 |pred - target|``
+(uniformly low confidence lowers the loss, as the paper's semantic term intends).
+
+SSIM is the 3DGS / SplaTAM form: 11x11 Gaussian window with sigma 1.5, C1 = 0.01^2,
+C2 = 0.03^2, zero padding (the window sees zeros beyond the border), computed per channel.
+With a mask, both images are multiplied by the mask first (pixels outside it cannot influence
+the result) and the SSIM map is averaged over the masked pixels only.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from octosplat.core.errors import ValidationError
+
+SSIM_WINDOW = 11
+SSIM_SIGMA = 1.5
+SSIM_C1 = 0.01**2
+SSIM_C2 = 0.03**2
+
+
+def _as_hwc(x: Tensor, name: str) -> Tensor:
+    if x.ndim == 2:
+        return x.unsqueeze(-1)
+    if x.ndim != 3:
+        raise ValidationError(name, f"shape {tuple(x.shape)}", "[H, W] or [H, W, C]")
+    return x
+
+
+def _check_pair(pred: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
+    pred, target = _as_hwc(pred, "pred"), _as_hwc(target, "target")
+    if pred.shape != target.shape:
+        raise ValidationError(
+            "target", f"shape {tuple(target.shape)}", f"the prediction's {tuple(pred.shape)}"
+        )
+    return pred, target
+
+
+def _reduce(per_pixel: Tensor, mask: Tensor | None, pixel_weight: Tensor | None) -> Tensor:
+    """Mean of ``per_pixel`` [H, W] over ``mask`` (all pixels if None), weighted by ``pixel_weight``.
+
+    An empty mask gives 0 (connected to the graph, so backward still works).
+    """
+    if pixel_weight is not None:
+        if pixel_weight.shape != per_pixel.shape:
+            raise ValidationError(
+                "pixel_weight", f"shape {tuple(pixel_weight.shape)}", f"{tuple(per_pixel.shape)}"
+            )
+        per_pixel = per_pixel * pixel_weight
+    if mask is None:
+        return per_pixel.mean()
+    if mask.shape != per_pixel.shape or mask.dtype != torch.bool:
+        raise ValidationError("mask", f"{mask.dtype} {tuple(mask.shape)}", f"bool {tuple(per_pixel.shape)}")
+    count = mask.sum()
+    return torch.where(mask, per_pixel, per_pixel.new_zeros(())).sum() / count.clamp(min=1)
+
+
+def l1(
+    pred: Tensor, target: Tensor, mask: Tensor | None = None, pixel_weight: Tensor | None = None
+) -> Tensor:
+    """Mean absolute error, averaged over channels and over the pixels of ``mask``.
+
+    Args:
+        pred: [H, W, C] or [H, W] prediction.
+        target: same shape.
+        mask: [H, W] bool pixels to average over (None: all).
+        pixel_weight: [H, W] per-pixel factor (not normalised; None: 1).
+
+    Returns:
+        Scalar tensor.
+    """
+    pred, target = _check_pair(pred, target)
+    return _reduce((pred - target).abs().mean(-1), mask, pixel_weight)
+
+
+@functools.lru_cache(maxsize=8)
+def _window_1d(size: int, sigma: float, dtype: torch.dtype, device: str) -> Tensor:
+    x = torch.arange(size, dtype=torch.float64) - (size - 1) / 2.0
+    g = torch.exp(-(x**2) / (2.0 * sigma**2))
+    return (g / g.sum()).to(dtype=dtype, device=device)
+
+
+def _blur(x: Tensor, window: Tensor) -> Tensor:
+    """Separable Gaussian blur of [B, H, W] with zero padding (same size out)."""
+    k = window.numel()
+    y = F.conv2d(x.unsqueeze(1), window.view(1, 1, 1, k), padding=(0, k // 2))
+    y = F.conv2d(y, window.view(1, 1, k, 1), padding=(k // 2, 0))
+    return y.squeeze(1)
+
+
+def ssim_map(
+    pred: Tensor, target: Tensor, window_size: int = SSIM_WINDOW, sigma: float = SSIM_SIGMA
+) -> Tensor:
+    """Per-pixel SSIM [H, W, C] of two images [H, W, C] (or [H, W] -> [H, W, 1])."""
+    pred, target = _check_pair(pred, target)
+    c = pred.shape[-1]
+    window = _window_1d(window_size, sigma, pred.dtype, str(pred.device))
+    x = pred.permute(2, 0, 1)
+    y = target.permute(2, 0, 1)
+    stats = _blur(torch.cat([x, y, x * x, y * y, x * y]), window)
+    mu_x, mu_y, xx, yy, xy = stats.split(c)
+    mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
+    var_x, var_y, cov = xx - mu_xx, yy - mu_yy, xy - mu_xy
+    num = (2.0 * mu_xy + SSIM_C1) * (2.0 * cov + SSIM_C2)
+    den = (mu_xx + mu_yy + SSIM_C1) * (var_x + var_y + SSIM_C2)
+    return (num / den).permute(1, 2, 0)
+
+
+def ssim(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Mean SSIM of two images [H, W, C]; with ``mask`` [H, W] both images are masked first and
+    the SSIM map is averaged over the masked pixels."""
+    pred, target = _check_pair(pred, target)
+    if mask is not None:
+        m = mask.unsqueeze(-1).to(pred.dtype)
+        pred, target = pred * m, target * m
+    return _reduce(ssim_map(pred, target).mean(-1), mask, None)
+
+
+def dssim(
+    pred: Tensor, target: Tensor, mask: Tensor | None = None, pixel_weight: Tensor | None = None
+) -> Tensor:
+    """Structural dissimilarity ``1 - SSIM``, masked and weighted like :func:`l1`."""
+    pred, target = _check_pair(pred, target)
+    if mask is not None:
+        m = mask.unsqueeze(-1).to(pred.dtype)
+        pred, target = pred * m, target * m
+    return _reduce(1.0 - ssim_map(pred, target).mean(-1), mask, pixel_weight)
+
+
+def photometric(
+    pred: Tensor,
+    target: Tensor,
+    alpha: float = 0.8,
+    mask: Tensor | None = None,
+    pixel_weight: Tensor | None = None,
+) -> Tensor:
+    """``alpha * L1 + (1 - alpha) * (1 - SSIM)``, the colour loss of 3DGS, SplaTAM and the paper.
+
+    ``alpha = 1`` is a pure L1 loss (the SSIM is not computed).
+    """
+    if not 0.0 <= alpha <= 1.0:
+        raise ValidationError("alpha", alpha, "a value in [0, 1]")
+    loss = l1(pred, target, mask, pixel_weight)
+    if alpha < 1.0:
+        loss = alpha * loss + (1.0 - alpha) * dssim(pred, target, mask, pixel_weight)
+    return loss
+
+
+def psnr(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Peak signal-to-noise ratio in dB for images in [0, 1], over ``mask`` (all pixels if None)."""
+    pred, target = _check_pair(pred, target)
+    mse = _reduce(((pred - target) ** 2).mean(-1), mask, None)
+    return -10.0 * torch.log10(mse.clamp(min=1e-12))

@@ -1,0 +1,147 @@
+"""The mapping objective as named, weighted loss terms that mixins can mask, reweight or replace.
+
+Defines what one mapping step compares: the differentiable render of a keyframe
+(:class:`RenderedView`), the keyframe's targets (:class:`MappingTargets`) and the terms
+(:class:`LossTerm`). It holds no backbone logic; backbones build the terms, mixins edit them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from torch import Tensor
+
+from octosplat.core.errors import ValidationError
+from octosplat.splat import losses
+
+LossFn = Callable[[Tensor, Tensor, "Tensor | None", "Tensor | None"], Tensor]
+"""A custom term: ``fn(pred, target, mask, pixel_weight) -> scalar``."""
+
+
+@dataclass
+class RenderedView:
+    """A differentiable render of one camera at the mapping resolution.
+
+    Attributes:
+        rgb: [H, W, 3] colour (black background, not clamped).
+        depth: [H, W] the depth the backbone supervises (SGS: accumulated ``sum w z``), metres.
+        alpha: [H, W] silhouette ``sum w``.
+        semantics: [H, W, S] rendered semantic channels in the backbone's own encoding.
+        extras: backbone-specific renders (normals, logits, ...), by name.
+    """
+
+    rgb: Tensor
+    depth: Tensor
+    alpha: Tensor
+    semantics: Tensor
+    extras: dict[str, Tensor] = field(default_factory=dict)
+
+    def get(self, key: str) -> Tensor:
+        """The render named ``key`` (an attribute or an entry of ``extras``)."""
+        if key in ("rgb", "depth", "alpha", "semantics"):
+            return getattr(self, key)
+        try:
+            return self.extras[key]
+        except KeyError:
+            raise KeyError(f"the render has no {key!r}; extras: {sorted(self.extras)}") from None
+
+
+@dataclass
+class MappingTargets:
+    """What a keyframe supervises, on the mapping device, at the mapping resolution.
+
+    Attributes:
+        rgb: [H, W, 3] float32 colour in [0, 1].
+        depth: [H, W] float32 metres; 0 where there is no measurement within ``max_range``.
+        valid_depth: [H, W] bool, depth > 0.
+        labels: [H, W] int64 class ids, -1 where the frame had no segmentation.
+        confidence: [H, W] float32 segmentation confidence in [0, 1] (0 where unlabelled).
+        labelled: [H, W] bool, labels >= 0.
+        semantics: [H, W, S] the labels in the backbone's semantic encoding (set by the backbone).
+        extras: backbone-specific targets, by name.
+    """
+
+    rgb: Tensor
+    depth: Tensor
+    valid_depth: Tensor
+    labels: Tensor
+    confidence: Tensor
+    labelled: Tensor
+    semantics: Tensor | None = None
+    extras: dict[str, Tensor] = field(default_factory=dict)
+
+    def get(self, key: str) -> Tensor:
+        """The target named ``key`` (an attribute or an entry of ``extras``)."""
+        value = getattr(self, key, None) if key != "extras" else None
+        if value is None:
+            value = self.extras.get(key)
+        if value is None:
+            raise KeyError(f"the keyframe has no target {key!r}")
+        return value
+
+
+@dataclass
+class LossTerm:
+    """One weighted term of the mapping loss, compared between a render and a target.
+
+    By default the term is ``alpha * L1 + (1 - alpha) * (1 - SSIM)`` between
+    ``view.get(render_key)`` and ``targets.get(target_key)`` (``alpha = 1``: pure L1); a
+    backbone with another form (cross-entropy, a regulariser) passes ``fn`` and sets ``alpha``
+    to None. Mixins change ``weight``, ``mask``, ``pixel_weight`` and, where it is not None,
+    ``alpha``.
+
+    Attributes:
+        weight: factor of the term in the total loss (0 disables it; it is then not computed).
+        render_key: which render the term reads.
+        target_key: which target the term reads.
+        alpha: L1 fraction of an L1/D-SSIM term, or None for a custom ``fn``.
+        mask: [H, W] bool pixels the term averages over (None: all pixels).
+        pixel_weight: [H, W] per-pixel factor, not normalised (None: 1).
+        fn: custom loss ``fn(pred, target, mask, pixel_weight) -> scalar``.
+    """
+
+    weight: float
+    render_key: str
+    target_key: str
+    alpha: float | None = 1.0
+    mask: Tensor | None = None
+    pixel_weight: Tensor | None = None
+    fn: LossFn | None = None
+
+    def __post_init__(self) -> None:
+        if (self.fn is None) == (self.alpha is None):
+            raise ValidationError("LossTerm.alpha", self.alpha, "a float for L1/D-SSIM terms, None with fn")
+
+    def restrict(self, mask: Tensor) -> None:
+        """Intersect the term's pixel mask with ``mask`` [H, W] bool."""
+        self.mask = mask if self.mask is None else self.mask & mask
+
+    def evaluate(self, view: RenderedView, targets: MappingTargets) -> Tensor:
+        """The term's unweighted value (a scalar tensor)."""
+        pred, target = view.get(self.render_key), targets.get(self.target_key)
+        if self.fn is not None:
+            return self.fn(pred, target, self.mask, self.pixel_weight)
+        return losses.photometric(pred, target, float(self.alpha), self.mask, self.pixel_weight)
+
+
+def total_loss(
+    terms: Mapping[str, LossTerm], view: RenderedView, targets: MappingTargets
+) -> tuple[Tensor, dict[str, float]]:
+    """Weighted sum of the terms with a non-zero weight, and each term's unweighted value.
+
+    Returns:
+        (total loss tensor, {term name: value as float}).
+    """
+    total: Tensor | None = None
+    values: dict[str, Any] = {}
+    for name, term in terms.items():
+        if term.weight == 0.0:
+            continue
+        value = term.evaluate(view, targets)
+        values[name] = value.detach()
+        total = term.weight * value if total is None else total + term.weight * value
+    if total is None:
+        total = view.rgb.sum() * 0.0
+    return total, {k: float(v) for k, v in values.items()}
