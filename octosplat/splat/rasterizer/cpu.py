@@ -1,0 +1,204 @@
+"""CPU backend: the compiled C++/OpenMP kernel (csrc/) wrapped in autograd Functions.
+
+Two Functions, like gsplat: the EWA projection (means, scales, quats -> means2d, conics, depths)
+and the compositing (screen-space Gaussians -> features, depth, alpha), each with an analytic
+backward in C++. Computes in float32; builds on first use through ``octosplat.core.native``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+from torch.autograd.function import FunctionCtx, once_differentiable
+
+from octosplat.core.native import load_extension
+from octosplat.splat.rasterizer import constants as C
+from octosplat.splat.rasterizer.inputs import RasterInputs
+
+log = logging.getLogger(__name__)
+
+CSRC = Path(__file__).parent / "csrc"
+SOURCES = [CSRC / "projection.cpp", CSRC / "composite.cpp", CSRC / "bindings.cpp"]
+
+#: Rows per band of the compositing kernel (a band is the unit of parallel work).
+BAND_HEIGHT: int = 8
+
+#: The constants in the order the kernel expects them.
+KERNEL_CONSTANTS: list[float] = [
+    C.EPS2D,
+    C.ALPHA_THRESHOLD,
+    C.MAX_ALPHA,
+    C.TRANSMITTANCE_MIN,
+    C.EXTENT_CAP,
+    C.JACOBIAN_FOV_MARGIN,
+]
+
+
+def _extension_name() -> str:
+    # The shared header is not among the compiled sources, so its text goes into the name.
+    digest = hashlib.sha256()
+    for path in sorted(CSRC.iterdir()):
+        if path.suffix in (".h", ".cpp"):
+            digest.update(path.read_bytes())
+    return "octosplat_raster_" + digest.hexdigest()[:10]
+
+
+def kernel() -> Any:
+    """The compiled extension module (built on first call, then cached).
+
+    Raises:
+        RuntimeError: when the build fails (the message holds the compiler's last lines).
+    """
+    return load_extension(_extension_name(), SOURCES)
+
+
+def kernel_available() -> bool:
+    """True when the kernel is built or builds now; a failure is logged once and remembered."""
+    try:
+        kernel()
+    except RuntimeError as e:
+        log.debug("CPU rasterizer kernel unavailable: %s", e)
+        return False
+    return True
+
+
+def _f32(t: Tensor) -> Tensor:
+    return t.to(torch.float32).contiguous()
+
+
+def _grad_or_zeros(g: Tensor | None, like: Tensor) -> Tensor:
+    return torch.zeros_like(like) if g is None else _f32(g)
+
+
+class _Project(torch.autograd.Function):
+    """EWA projection: (means, scales, quats) -> (means2d, conics, depths, radii, invalid)."""
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: FunctionCtx,
+        means: Tensor,
+        scales: Tensor,
+        quats: Tensor | None,
+        opacities: Tensor,
+        viewmat: Tensor,
+        K: Tensor,
+        width: int,
+        height: int,
+        near: float,
+        far: float,
+    ) -> tuple[Tensor, ...]:
+        q = quats if quats is not None else means.new_empty(0)
+        means2d, conics, depths, radii, invalid = kernel().project_forward(
+            means, scales, q, opacities, viewmat, K, width, height, near, far, KERNEL_CONSTANTS
+        )
+        ctx.save_for_backward(means, scales, q, viewmat, K, radii, conics)
+        ctx.has_quats = quats is not None
+        ctx.size = (width, height)
+        ctx.mark_non_differentiable(radii, invalid)
+        return means2d, conics, depths, radii, invalid
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, v_means2d: Tensor, v_conics: Tensor, v_depths: Tensor, *_: Any) -> tuple:
+        means, scales, q, viewmat, K, radii, conics = ctx.saved_tensors
+        v_means, v_scales, v_quats = kernel().project_backward(
+            means,
+            scales,
+            q,
+            viewmat,
+            K,
+            ctx.size[0],
+            ctx.size[1],
+            radii,
+            conics,
+            _grad_or_zeros(v_means2d, conics[:, :2]),
+            _grad_or_zeros(v_conics, conics),
+            _grad_or_zeros(v_depths, conics[:, 0]),
+            KERNEL_CONSTANTS,
+        )
+        return (
+            v_means,
+            v_scales,
+            (v_quats if ctx.has_quats else None),
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+        )
+
+
+class _Composite(torch.autograd.Function):
+    """Front-to-back compositing: screen-space Gaussians -> (features, depth, alpha) images."""
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: FunctionCtx,
+        means2d: Tensor,
+        conics: Tensor,
+        depths: Tensor,
+        opacities: Tensor,
+        features: Tensor,
+        radii: Tensor,
+        width: int,
+        height: int,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        outs = kernel().composite_forward(
+            means2d, conics, depths, opacities, features, radii, width, height, BAND_HEIGHT, KERNEL_CONSTANTS
+        )
+        feats, depth, alpha, final_T, last_rank, order, band_start, band_items, slot_start, boxes = outs
+        ctx.save_for_backward(
+            means2d, conics, depths, opacities, features, order, band_start, band_items, slot_start, boxes,
+            feats, depth, final_T, last_rank,
+        )  # fmt: skip
+        ctx.size = (width, height)
+        return feats, depth, alpha
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, v_feats: Tensor, v_depth: Tensor, v_alpha: Tensor) -> tuple:
+        saved = ctx.saved_tensors
+        feats, depth = saved[10], saved[11]
+        grads = kernel().composite_backward(
+            *saved,
+            _grad_or_zeros(v_feats, feats),
+            _grad_or_zeros(v_depth, depth),
+            _grad_or_zeros(v_alpha, depth),
+            ctx.size[0],
+            ctx.size[1],
+            BAND_HEIGHT,
+            KERNEL_CONSTANTS,
+        )
+        return (*grads, None, None, None)
+
+
+def rasterize_cpu(inp: RasterInputs):
+    """Render ``inp`` (CPU tensors) with the compiled kernel; returns a RasterOutput."""
+    from octosplat.splat.rasterizer import RasterOutput
+
+    dtype = inp.means.dtype
+    means, scales, opacities = _f32(inp.means), _f32(inp.scales), _f32(inp.opacities)
+    quats = _f32(inp.quats) if inp.quats is not None else None
+    viewmat, K = _f32(inp.viewmat), _f32(inp.K)
+    means2d, conics, depths, radii, invalid = _Project.apply(
+        means, scales, quats, opacities, viewmat, K, inp.width, inp.height, inp.near, inp.far
+    )
+    feats, depth, alpha = _Composite.apply(
+        means2d, conics, depths, opacities, _f32(inp.features), radii, inp.width, inp.height
+    )
+    r = radii.amax(dim=-1) if radii.numel() else radii.new_zeros(0)
+    meta = {
+        "radii": r,
+        "num_visible": int((r > 0).sum()),
+        "num_invalid": int(invalid.sum()),
+        "means2d": means2d,
+        "depths": depths,
+    }
+    return RasterOutput(feats.to(dtype), depth.to(dtype), alpha.to(dtype), meta)

@@ -1,0 +1,301 @@
+// EWA projection of 3D Gaussians to screen space and its analytic backward (CPU, OpenMP).
+// Same model and culling as gsplat's fully fused projection (pinhole, classic mode); the
+// arithmetic runs in double per Gaussian, results are stored as float.
+#include <omp.h>
+
+#include <algorithm>
+
+#include "rasterizer.h"
+
+namespace octosplat_raster {
+
+Constants unpack_constants(const std::vector<double>& c) {
+  TORCH_CHECK(c.size() == 6, "expected 6 rasterizer constants, got ", c.size());
+  return Constants{static_cast<float>(c[0]), static_cast<float>(c[1]), static_cast<float>(c[2]),
+                   static_cast<float>(c[3]), static_cast<float>(c[4]), static_cast<float>(c[5])};
+}
+
+namespace {
+
+struct Camera {
+  double W[9];  // world-to-camera rotation, row major
+  double t[3];
+  double fx, fy, cx, cy;
+  double lim_xp, lim_xn, lim_yp, lim_yn;  // clamp of x/z, y/z for the Jacobian
+};
+
+Camera make_camera(const torch::Tensor& viewmat, const torch::Tensor& K, int64_t width, int64_t height,
+                   double fov_margin) {
+  auto v = viewmat.to(torch::kDouble).contiguous();
+  auto k = K.to(torch::kDouble).contiguous();
+  const double* pv = v.data_ptr<double>();
+  const double* pk = k.data_ptr<double>();
+  Camera cam{};
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c) cam.W[3 * r + c] = pv[4 * r + c];
+    cam.t[r] = pv[4 * r + 3];
+  }
+  cam.fx = pk[0];
+  cam.fy = pk[4];
+  cam.cx = pk[2];
+  cam.cy = pk[5];
+  const double tan_x = 0.5 * width / cam.fx, tan_y = 0.5 * height / cam.fy;
+  cam.lim_xp = (width - cam.cx) / cam.fx + fov_margin * tan_x;
+  cam.lim_xn = cam.cx / cam.fx + fov_margin * tan_x;
+  cam.lim_yp = (height - cam.cy) / cam.fy + fov_margin * tan_y;
+  cam.lim_yn = cam.cy / cam.fy + fov_margin * tan_y;
+  return cam;
+}
+
+// Everything the forward computes for one Gaussian and the backward needs again.
+struct Geometry {
+  double mc[3];     // camera-space centre
+  double qn[4];     // normalised quaternion (wxyz)
+  double qnorm;     // norm of the given quaternion
+  double R[9];      // rotation of the Gaussian (identity without quaternions)
+  double s[3];      // scales
+  double M[9];      // R diag(s)
+  double covc[9];   // camera-space covariance W R S S R^T W^T
+  double J[6];      // 2x3 Jacobian of the projection (row major)
+  double cov2d[3];  // (xx, xy, yy) of J covc J^T, before the dilation
+  bool clamp_x, clamp_y;
+};
+
+void quat_to_rotation(const float* q, Geometry& g) {
+  const double w0 = q[0], x0 = q[1], y0 = q[2], z0 = q[3];
+  g.qnorm = std::sqrt(w0 * w0 + x0 * x0 + y0 * y0 + z0 * z0);
+  const double w = w0 / g.qnorm, x = x0 / g.qnorm, y = y0 / g.qnorm, z = z0 / g.qnorm;
+  g.qn[0] = w, g.qn[1] = x, g.qn[2] = y, g.qn[3] = z;
+  double* R = g.R;
+  R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - w * z), R[2] = 2 * (x * z + w * y);
+  R[3] = 2 * (x * y + w * z), R[4] = 1 - 2 * (x * x + z * z), R[5] = 2 * (y * z - w * x);
+  R[6] = 2 * (x * z - w * y), R[7] = 2 * (y * z + w * x), R[8] = 1 - 2 * (x * x + y * y);
+}
+
+// Fills g from one Gaussian's parameters; camera z must already be known to be in range.
+void compute_geometry(const float* m, const float* s, const float* q, const Camera& cam, Geometry& g) {
+  for (int r = 0; r < 3; ++r)
+    g.mc[r] = cam.W[3 * r] * m[0] + cam.W[3 * r + 1] * m[1] + cam.W[3 * r + 2] * m[2] + cam.t[r];
+  if (q != nullptr) {
+    quat_to_rotation(q, g);
+  } else {
+    for (int k = 0; k < 9; ++k) g.R[k] = (k % 4 == 0) ? 1.0 : 0.0;
+  }
+  for (int j = 0; j < 3; ++j) g.s[j] = s[j];
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) g.M[3 * r + c] = g.R[3 * r + c] * g.s[c];
+  // WM = W M; covc = WM WM^T
+  double WM[9];
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c)
+      WM[3 * r + c] = cam.W[3 * r] * g.M[c] + cam.W[3 * r + 1] * g.M[3 + c] + cam.W[3 * r + 2] * g.M[6 + c];
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c)
+      g.covc[3 * r + c] = WM[3 * r] * WM[3 * c] + WM[3 * r + 1] * WM[3 * c + 1] + WM[3 * r + 2] * WM[3 * c + 2];
+  const double x = g.mc[0], y = g.mc[1], z = g.mc[2];
+  const double rz = 1.0 / z, rz2 = rz * rz;
+  const double ux = x * rz, uy = y * rz;
+  g.clamp_x = !(ux <= cam.lim_xp && ux >= -cam.lim_xn);
+  g.clamp_y = !(uy <= cam.lim_yp && uy >= -cam.lim_yn);
+  const double tx = z * std::min(cam.lim_xp, std::max(-cam.lim_xn, ux));
+  const double ty = z * std::min(cam.lim_yp, std::max(-cam.lim_yn, uy));
+  double* J = g.J;
+  J[0] = cam.fx * rz, J[1] = 0.0, J[2] = -cam.fx * tx * rz2;
+  J[3] = 0.0, J[4] = cam.fy * rz, J[5] = -cam.fy * ty * rz2;
+  double JC[6];  // J covc
+  for (int r = 0; r < 2; ++r)
+    for (int c = 0; c < 3; ++c)
+      JC[3 * r + c] = J[3 * r] * g.covc[c] + J[3 * r + 1] * g.covc[3 + c] + J[3 * r + 2] * g.covc[6 + c];
+  g.cov2d[0] = JC[0] * J[0] + JC[1] * J[1] + JC[2] * J[2];
+  g.cov2d[1] = JC[0] * J[3] + JC[1] * J[4] + JC[2] * J[5];
+  g.cov2d[2] = JC[3] * J[3] + JC[4] * J[4] + JC[5] * J[5];
+}
+
+bool finite_params(const float* m, const float* s, const float* q, float o) {
+  bool ok = std::isfinite(m[0]) && std::isfinite(m[1]) && std::isfinite(m[2]) && std::isfinite(s[0]) &&
+            std::isfinite(s[1]) && std::isfinite(s[2]) && std::isfinite(o);
+  if (q != nullptr) {
+    ok = ok && std::isfinite(q[0]) && std::isfinite(q[1]) && std::isfinite(q[2]) && std::isfinite(q[3]);
+    const double n2 = double(q[0]) * q[0] + double(q[1]) * q[1] + double(q[2]) * q[2] + double(q[3]) * q[3];
+    ok = ok && n2 > 1e-24;
+  }
+  return ok;
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> project_forward(const torch::Tensor& means, const torch::Tensor& scales,
+                                           const torch::Tensor& quats, const torch::Tensor& opacities,
+                                           const torch::Tensor& viewmat, const torch::Tensor& K,
+                                           int64_t width, int64_t height, double near, double far,
+                                           const std::vector<double>& constants) {
+  const Constants k = unpack_constants(constants);
+  const int64_t n = means.size(0);
+  const bool has_q = quats.numel() > 0;
+  const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
+  auto fopts = means.options().dtype(torch::kFloat32);
+  auto means2d = torch::zeros({n, 2}, fopts);
+  auto conics = torch::zeros({n, 3}, fopts);
+  auto depths = torch::zeros({n}, fopts);
+  auto radii = torch::zeros({n, 2}, fopts.dtype(torch::kInt32));
+  auto invalid = torch::zeros({n}, fopts.dtype(torch::kBool));
+  const float* pm = means.data_ptr<float>();
+  const float* ps = scales.data_ptr<float>();
+  const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
+  const float* po = opacities.data_ptr<float>();
+  float* p2 = means2d.data_ptr<float>();
+  float* pc = conics.data_ptr<float>();
+  float* pd = depths.data_ptr<float>();
+  int32_t* pr = radii.data_ptr<int32_t>();
+  bool* pinv = invalid.data_ptr<bool>();
+  const double thr = k.alpha_threshold;
+
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < n; ++i) {
+    const float* m = pm + 3 * i;
+    const float* s = ps + 3 * i;
+    const float* q = has_q ? pq + 4 * i : nullptr;
+    const double o = po[i];
+    if (!finite_params(m, s, q, po[i])) {
+      pinv[i] = true;
+      continue;
+    }
+    double z = cam.W[6] * m[0] + cam.W[7] * m[1] + cam.W[8] * m[2] + cam.t[2];
+    pd[i] = static_cast<float>(z);
+    if (!(z >= near && z <= far)) continue;
+    Geometry g;
+    compute_geometry(m, s, q, cam, g);
+    const double a = g.cov2d[0] + k.eps2d, b = g.cov2d[1], c = g.cov2d[2] + k.eps2d;
+    const double det = a * c - b * b;
+    if (!(det > 0.0)) continue;
+    const double mx = cam.fx * g.mc[0] / z + cam.cx, my = cam.fy * g.mc[1] / z + cam.cy;
+    p2[2 * i] = static_cast<float>(mx);
+    p2[2 * i + 1] = static_cast<float>(my);
+    pc[3 * i] = static_cast<float>(c / det);
+    pc[3 * i + 1] = static_cast<float>(-b / det);
+    pc[3 * i + 2] = static_cast<float>(a / det);
+    if (!(o >= thr)) continue;
+    const double extent = std::min(double(k.extent_cap), std::sqrt(2.0 * std::log(o / thr)));
+    const double rx = std::ceil(extent * std::sqrt(a)), ry = std::ceil(extent * std::sqrt(c));
+    if (rx <= 0 && ry <= 0) continue;
+    if (mx + rx <= 0 || mx - rx >= width || my + ry <= 0 || my - ry >= height) continue;
+    pr[2 * i] = static_cast<int32_t>(rx);
+    pr[2 * i + 1] = static_cast<int32_t>(ry);
+  }
+  return {means2d, conics, depths, radii, invalid};
+}
+
+std::vector<torch::Tensor> project_backward(const torch::Tensor& means, const torch::Tensor& scales,
+                                            const torch::Tensor& quats, const torch::Tensor& viewmat,
+                                            const torch::Tensor& K, int64_t width, int64_t height,
+                                            const torch::Tensor& radii, const torch::Tensor& conics,
+                                            const torch::Tensor& v_means2d, const torch::Tensor& v_conics,
+                                            const torch::Tensor& v_depths,
+                                            const std::vector<double>& constants) {
+  const Constants k = unpack_constants(constants);
+  const int64_t n = means.size(0);
+  const bool has_q = quats.numel() > 0;
+  const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
+  auto v_means = torch::zeros({n, 3}, means.options());
+  auto v_scales = torch::zeros({n, 3}, means.options());
+  auto v_quats = has_q ? torch::zeros({n, 4}, means.options()) : torch::Tensor();
+  const float* pm = means.data_ptr<float>();
+  const float* ps = scales.data_ptr<float>();
+  const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
+  const int32_t* pr = radii.data_ptr<int32_t>();
+  const float* pvm = v_means2d.data_ptr<float>();
+  const float* pvc = v_conics.data_ptr<float>();
+  const float* pvd = v_depths.data_ptr<float>();
+  float* gm = v_means.data_ptr<float>();
+  float* gs = v_scales.data_ptr<float>();
+  float* gq = has_q ? v_quats.data_ptr<float>() : nullptr;
+
+#pragma omp parallel for schedule(static)
+  for (int64_t i = 0; i < n; ++i) {
+    if (pr[2 * i] <= 0) continue;
+    const float* q = has_q ? pq + 4 * i : nullptr;
+    Geometry g;
+    compute_geometry(pm + 3 * i, ps + 3 * i, q, cam, g);
+    const double x = g.mc[0], y = g.mc[1], z = g.mc[2];
+    const double rz = 1.0 / z, rz2 = rz * rz, rz3 = rz2 * rz;
+    // conic = inverse(cov2d + eps I); v_cov2d = -C G C with G the symmetric matrix gradient.
+    const double a = g.cov2d[0] + k.eps2d, b = g.cov2d[1], c = g.cov2d[2] + k.eps2d;
+    const double det = a * c - b * b;
+    const double C00 = c / det, C01 = -b / det, C11 = a / det;
+    const double G00 = pvc[3 * i], G01 = 0.5 * pvc[3 * i + 1], G11 = pvc[3 * i + 2];
+    // CG = C G; V = -(CG) C
+    const double CG00 = C00 * G00 + C01 * G01, CG01 = C00 * G01 + C01 * G11;
+    const double CG10 = C01 * G00 + C11 * G01, CG11 = C01 * G01 + C11 * G11;
+    const double V00 = -(CG00 * C00 + CG01 * C01), V01 = -(CG00 * C01 + CG01 * C11);
+    const double V11 = -(CG10 * C01 + CG11 * C11);
+    const double V[4] = {V00, V01, V01, V11};
+    // mean2d and depth
+    const double vmx = pvm[2 * i], vmy = pvm[2 * i + 1];
+    double vmc[3] = {cam.fx * rz * vmx, cam.fy * rz * vmy, -(cam.fx * x * vmx + cam.fy * y * vmy) * rz2};
+    vmc[2] += pvd[i];
+    // cov2d = J covc J^T: v_covc = J^T V J, v_J = 2 V J covc
+    const double* J = g.J;
+    double VJ[6];
+    for (int r = 0; r < 2; ++r)
+      for (int cc = 0; cc < 3; ++cc) VJ[3 * r + cc] = V[2 * r] * J[cc] + V[2 * r + 1] * J[3 + cc];
+    double vcovc[9];
+    for (int r = 0; r < 3; ++r)
+      for (int cc = 0; cc < 3; ++cc) vcovc[3 * r + cc] = J[r] * VJ[cc] + J[3 + r] * VJ[3 + cc];
+    double vJ[6];
+    for (int r = 0; r < 2; ++r)
+      for (int cc = 0; cc < 3; ++cc)
+        vJ[3 * r + cc] = 2.0 * (VJ[3 * r] * g.covc[cc] + VJ[3 * r + 1] * g.covc[3 + cc] +
+                                VJ[3 * r + 2] * g.covc[6 + cc]);
+    // J depends on the camera-space centre (with the field-of-view clamp, as gsplat).
+    const double tx = z * std::min(cam.lim_xp, std::max(-cam.lim_xn, x * rz));
+    const double ty = z * std::min(cam.lim_yp, std::max(-cam.lim_yn, y * rz));
+    if (!g.clamp_x) {
+      vmc[0] += -cam.fx * rz2 * vJ[2];
+    } else {
+      vmc[2] += -cam.fx * rz3 * vJ[2] * tx;
+    }
+    if (!g.clamp_y) {
+      vmc[1] += -cam.fy * rz2 * vJ[5];
+    } else {
+      vmc[2] += -cam.fy * rz3 * vJ[5] * ty;
+    }
+    vmc[2] += -cam.fx * rz2 * vJ[0] - cam.fy * rz2 * vJ[4] + 2.0 * cam.fx * tx * rz3 * vJ[2] +
+              2.0 * cam.fy * ty * rz3 * vJ[5];
+    for (int cc = 0; cc < 3; ++cc)
+      gm[3 * i + cc] = static_cast<float>(cam.W[cc] * vmc[0] + cam.W[3 + cc] * vmc[1] + cam.W[6 + cc] * vmc[2]);
+    // covc = W cov W^T: v_cov = W^T v_covc W; cov = M M^T: v_M = 2 v_cov M
+    double T1[9], vcov[9];
+    for (int r = 0; r < 3; ++r)
+      for (int cc = 0; cc < 3; ++cc)
+        T1[3 * r + cc] = cam.W[r] * vcovc[cc] + cam.W[3 + r] * vcovc[3 + cc] + cam.W[6 + r] * vcovc[6 + cc];
+    for (int r = 0; r < 3; ++r)
+      for (int cc = 0; cc < 3; ++cc)
+        vcov[3 * r + cc] = T1[3 * r] * cam.W[cc] + T1[3 * r + 1] * cam.W[3 + cc] + T1[3 * r + 2] * cam.W[6 + cc];
+    double vM[9];
+    for (int r = 0; r < 3; ++r)
+      for (int cc = 0; cc < 3; ++cc)
+        vM[3 * r + cc] =
+            (vcov[3 * r] + vcov[r]) * g.M[cc] + (vcov[3 * r + 1] + vcov[3 + r]) * g.M[3 + cc] +
+            (vcov[3 * r + 2] + vcov[6 + r]) * g.M[6 + cc];
+    for (int cc = 0; cc < 3; ++cc)
+      gs[3 * i + cc] = static_cast<float>(vM[cc] * g.R[cc] + vM[3 + cc] * g.R[3 + cc] + vM[6 + cc] * g.R[6 + cc]);
+    if (!has_q) continue;
+    double vR[9];
+    for (int r = 0; r < 3; ++r)
+      for (int cc = 0; cc < 3; ++cc) vR[3 * r + cc] = vM[3 * r + cc] * g.s[cc];
+    const double w = g.qn[0], qx = g.qn[1], qy = g.qn[2], qz = g.qn[3];
+    double vq[4];
+    vq[0] = 2 * (-qz * vR[1] + qy * vR[2] + qz * vR[3] - qx * vR[5] - qy * vR[6] + qx * vR[7]);
+    vq[1] = 2 * (qy * vR[1] + qz * vR[2] + qy * vR[3] - 2 * qx * vR[4] - w * vR[5] + qz * vR[6] + w * vR[7] -
+                 2 * qx * vR[8]);
+    vq[2] = 2 * (-2 * qy * vR[0] + qx * vR[1] + w * vR[2] + qx * vR[3] + qz * vR[5] - w * vR[6] + qz * vR[7] -
+                 2 * qy * vR[8]);
+    vq[3] = 2 * (-2 * qz * vR[0] - w * vR[1] + qx * vR[2] + w * vR[3] - 2 * qz * vR[4] + qy * vR[5] +
+                 qx * vR[6] + qy * vR[7]);
+    const double dot = vq[0] * w + vq[1] * qx + vq[2] * qy + vq[3] * qz;
+    for (int cc = 0; cc < 4; ++cc) gq[4 * i + cc] = static_cast<float>((vq[cc] - dot * g.qn[cc]) / g.qnorm);
+  }
+  return {v_means, v_scales, v_quats};
+}
+
+}  // namespace octosplat_raster
