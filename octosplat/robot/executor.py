@@ -1,0 +1,152 @@
+"""The robot's joint-goal executor: command the arm through a Transport, wait for the frame there.
+
+It sends a viewpoint's joint configuration as a goal and returns the first frame that arrives
+afterwards from a camera pose matching the viewpoint (the arm has arrived), or None after a
+timeout. It does not plan motions: the arm's own controller (MoveIt, the xArm driver) does.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator
+from typing import ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from octosplat.core.errors import PluginError
+from octosplat.core.interfaces import BuildContext, Executor, PluginConfig, Transport
+from octosplat.core.types import Frame, Viewpoint
+
+log = logging.getLogger(__name__)
+
+LITE6_JOINT_NAMES = ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"]
+
+
+class _FrameReader:
+    """Reads a transport's frame stream on a daemon thread and keeps the newest frames."""
+
+    def __init__(self, frames: Iterator[Frame], keep: int) -> None:
+        self._frames = frames
+        self._buffer: deque[tuple[int, Frame]] = deque(maxlen=keep)
+        self._cond = threading.Condition()
+        self._count = 0
+        self.closed = False
+        self._thread = threading.Thread(target=self._run, name="octosplat-frame-reader", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            for frame in self._frames:
+                with self._cond:
+                    self._count += 1
+                    self._buffer.append((self._count, frame))
+                    self._cond.notify_all()
+        except Exception as e:  # a broken stream ends the reader, never the run
+            log.warning("frame stream ended with %s: %s", type(e).__name__, e)
+        with self._cond:
+            self.closed = True
+            self._cond.notify_all()
+
+    @property
+    def count(self) -> int:
+        """Number of frames received so far."""
+        with self._cond:
+            return self._count
+
+    def next_after(self, seen: int, deadline: float) -> tuple[int, Frame] | None:
+        """The oldest kept frame numbered above ``seen``, waiting until ``deadline`` (monotonic)."""
+        with self._cond:
+            while True:
+                for number, frame in self._buffer:
+                    if number > seen:
+                        return number, frame
+                remaining = deadline - time.monotonic()
+                if self.closed or remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+
+class TransportExecutor(Executor):
+    """Moves the real arm: joint goal out through the transport, next matching frame back in.
+
+    The transport comes from ``context.shared["transport"]`` (the pipeline puts the one it
+    built there) or the ``transport`` argument.
+    """
+
+    name: ClassVar[str] = "transport"
+
+    class Config(PluginConfig):
+        type: Literal["transport"] = "transport"
+        joint_names: list[str] = Field(
+            LITE6_JOINT_NAMES,
+            min_length=6,
+            max_length=6,
+            description="Arm joint names the goal is sent with.",
+        )
+        timeout_s: float = Field(
+            30.0, gt=0, description="Seconds to wait for a frame at the goal before giving up."
+        )
+        position_tolerance: float = Field(
+            0.03, gt=0, description="A frame counts as taken at the goal within this camera distance, metres."
+        )
+        angle_tolerance_deg: float = Field(
+            5.0, gt=0, description="... and within this angle between the optical axes, degrees."
+        )
+        check_pose: bool = Field(
+            True, description="Wait for a frame at the goal pose (off: the first frame after the goal)."
+        )
+        buffer: int = Field(4, ge=1, description="Newest frames kept while waiting.")
+
+    def __init__(
+        self, config: PluginConfig, context: BuildContext | None = None, transport: Transport | None = None
+    ) -> None:
+        super().__init__(config, context)
+        self.transport = transport or self.context.shared.get("transport")
+        if self.transport is None:
+            raise PluginError("the 'transport' executor needs a transport (context.shared['transport'])")
+        self._reader: _FrameReader | None = None
+        self.failures = 0
+
+    def _at_goal(self, frame: Frame, goal: Viewpoint) -> bool:
+        cfg = self.config
+        if not cfg.check_pose:
+            return True
+        T, G = frame.T_world_cam, np.asarray(goal.T_world_cam)
+        dist = float(np.linalg.norm(T[:3, 3] - G[:3, 3]))
+        cos = float(np.clip(T[:3, 2] @ G[:3, 2], -1.0, 1.0))
+        return dist <= cfg.position_tolerance and np.degrees(np.arccos(cos)) <= cfg.angle_tolerance_deg
+
+    def execute(self, viewpoint: Viewpoint) -> Frame | None:
+        """Send ``viewpoint.joints`` and return the first later frame taken at the viewpoint.
+
+        Returns None (and counts a failure) when the viewpoint has no valid joints, the
+        transport refuses the goal, or no frame at the goal arrives within ``timeout_s``.
+        """
+        joints = None if viewpoint.joints is None else np.asarray(viewpoint.joints, dtype=np.float64)
+        if joints is None or joints.shape != (6,) or not np.all(np.isfinite(joints)):
+            log.warning("viewpoint without a valid joint configuration (%r); not executed", viewpoint.joints)
+            self.failures += 1
+            return None
+        if self._reader is None:
+            self._reader = _FrameReader(iter(self.transport.frames()), self.config.buffer)
+        seen = self._reader.count
+        try:
+            self.transport.send_joint_goal(joints, self.config.joint_names)
+        except Exception as e:  # a refused goal is a failed motion, not a crash
+            log.warning("joint goal refused by the transport: %s", e)
+            self.failures += 1
+            return None
+        deadline = time.monotonic() + self.config.timeout_s
+        while True:
+            got = self._reader.next_after(seen, deadline)
+            if got is None:
+                log.warning("no frame at the goal within %.1f s", self.config.timeout_s)
+                self.failures += 1
+                return None
+            seen, frame = got
+            if self._at_goal(frame, viewpoint):
+                return frame
