@@ -424,8 +424,16 @@ class GaussianBackbone(SplatBackbone):
 
     def _maybe_prune(self, iteration: int) -> int:
         p = self.config.pruning
-        if not (p.start_after <= iteration <= p.stop_after and iteration % p.every == 0):
-            return 0
+        if p.start_after <= iteration <= p.stop_after and iteration % p.every == 0:
+            return self.prune()
+        return 0
+
+    def prune(self) -> int:
+        """One pruning step now: the backbone's standard rules OR-ed with every mixin's mask.
+
+        Returns:
+            The number of Gaussians removed.
+        """
         if self.num_gaussians == 0:
             return 0
         with torch.no_grad():

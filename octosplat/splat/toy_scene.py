@@ -1,7 +1,8 @@
 """An analytic toy crop scene rendered to posed RGB-D-semantic frames, for backbone tests, the
 conformance kit and benchmarks that must not depend on the simulator.
 
-Ground plane, a far wall beyond the mapping range, fruit spheres and tilted leaf discs, ray cast
+Ground plane, a far wall beyond the mapping range, stems (background, as in the paper's
+classes), fruit spheres and tilted leaf discs, ray cast
 exactly in numpy (no meshes). World frame: z up, metres; the "row" faces the cameras along +y.
 Optional noise: Gaussian depth noise growing with depth squared, and object-level label flips
 with confidence P when right and (1 - P) / 2 when wrong (the paper's segmentation noise model).
@@ -20,6 +21,7 @@ _FRUIT_RGB = np.array([0.80, 0.12, 0.10])
 _LEAF_RGB = np.array([0.18, 0.55, 0.16])
 _GROUND_RGB = np.array([0.45, 0.33, 0.22])
 _WALL_RGB = np.array([0.55, 0.60, 0.65])
+_STEM_RGB = np.array([0.50, 0.42, 0.30])
 _LIGHT = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
 
 
@@ -33,6 +35,7 @@ class ToyScene:
         leaf_centers: [L, 3] disc centres.
         leaf_normals: [L, 3] unit disc normals.
         leaf_radii: [L] disc radii.
+        stems: [K, 3] vertical stems (x, y, radius) from the ground to 0.8 m (background).
         wall_y: the far wall is the plane y = wall_y (background beyond the mapping range).
     """
 
@@ -41,6 +44,7 @@ class ToyScene:
     leaf_centers: np.ndarray
     leaf_normals: np.ndarray
     leaf_radii: np.ndarray
+    stems: np.ndarray
     wall_y: float = 1.6
 
     @classmethod
@@ -63,8 +67,14 @@ class ToyScene:
         )
         normals = rng.normal(size=(num_leaves, 3)) * [0.6, 1.0, 0.6] + [0.0, -1.0, 0.3]
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        stems = np.array([[-0.05, 0.04, 0.012], [0.12, 0.02, 0.01], [-0.22, 0.06, 0.015]])
         return cls(
-            fruit, rng.uniform(0.035, 0.05, num_fruits), leaf, normals, rng.uniform(0.05, 0.08, num_leaves)
+            fruit,
+            rng.uniform(0.035, 0.05, num_fruits),
+            leaf,
+            normals,
+            rng.uniform(0.05, 0.08, num_leaves),
+            stems,
         )
 
     def cast(
@@ -116,6 +126,17 @@ class ToyScene:
                 t = np.where(disc >= 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
                 pts = origins + t[:, None] * dirs
                 take(t, int(SemanticClass.FRUIT), 2 + i, (pts - c) / r, _FRUIT_RGB)
+            for k, (x, y, r) in enumerate(self.stems):
+                oc = origins[:, :2] - [x, y]
+                a = (dirs[:, :2] ** 2).sum(1)
+                b = (oc * dirs[:, :2]).sum(1)
+                disc = b * b - a * ((oc * oc).sum(1) - r * r)
+                t = (-b - np.sqrt(np.maximum(disc, 0.0))) / a
+                z = origins[:, 2] + t * dirs[:, 2]
+                t = np.where((disc >= 0) & (z >= 0.0) & (z <= 0.8), t, np.inf)
+                pts = origins + t[:, None] * dirs
+                n = np.column_stack([(pts[:, :2] - [x, y]) / r, np.zeros(len(pts))])
+                take(t, int(SemanticClass.BACKGROUND), 50 + k, n, _STEM_RGB)
             for j, (c, n, r) in enumerate(zip(self.leaf_centers, self.leaf_normals, self.leaf_radii)):
                 t = ((c - origins) @ n) / (dirs @ n)
                 pts = origins + t[:, None] * dirs
