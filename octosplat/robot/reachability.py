@@ -361,7 +361,7 @@ class ReachabilityTable:
             hit = np.isfinite(d)
             dists[near, i1, :kk] = d
             rows[near, i1, :kk] = np.where(hit, i1 * n_rest + local[np.minimum(j, len(local) - 1)], -1)
-        return dists.reshape(n, -1), rows.reshape(n, -1)
+        return dists.reshape(n, n1 * k), rows.reshape(n, n1 * k)
 
     def _axis_points(self, T_arm_cam: np.ndarray) -> np.ndarray:
         """[N, 3] point on each candidate's optical axis that the table's positions describe."""
