@@ -1,0 +1,612 @@
+"""Record observations to a rosbag2 MCAP bag, and replay bags (ours or other tools') as frames.
+
+:class:`BagRecorder` writes each :class:`~octosplat.core.types.Frame` as standard ROS 2 messages;
+:class:`BagFrameSource` / :func:`read_bag` turn a bag back into validated frames. No rclpy needed.
+
+Recorded per frame, all with one shared header stamp (``round(frame.timestamp * 1e9)`` ns, bumped
+by 1 ms when not increasing) that is also the bag's log time; topic names are :class:`BagTopics`:
+colour ``Image`` rgb8, depth ``Image`` 32FC1 in metres, labels ``Image`` mono8 and confidence
+``Image`` 32FC1 (when segmented), ``CameraInfo``, the camera pose ``T_world_cam`` as a
+``PoseStamped`` in ``world_frame`` (OpenCV axes = a ROS optical frame), and, for simulated
+frames, ground-truth labels (mono8), depth (32FC1) and instances (32SC1).
+
+Crash safety: the bag is closed (index and ``metadata.yaml`` written) in ``close``/``__exit__``
+whatever happened, never aborted. With ``durable=True`` every frame is sealed into its own MCAP
+chunk and flushed to the OS (``fsync=True`` also to disk). A recorder that is killed leaves no
+``metadata.yaml`` and no MCAP footer, which rosbags' reader refuses (``FileNotFoundError`` for
+the missing ``metadata.yaml``, ``ReaderError: File end magic is invalid`` for the ``.mcap``
+itself, as of rosbags 0.11); the replay then falls back to :mod:`octosplat.io.mcap_salvage` and
+yields every frame whose chunk was complete (all of them with ``durable=True``).
+
+Replay synchronises messages by header stamp: each colour image is an anchor; every other stream
+contributes its message with the same stamp, or the nearest within ``sync_tolerance``. Depth is
+required; labels are attached when a label image matches (else the frame comes without
+segmentation, counted in ``notes``), with confidence 1 where no confidence image matches;
+ground truth is attached when all three ground-truth images match. Camera intrinsics fall back to the nearest
+``CameraInfo`` at any time (intrinsics are constant). The pose comes from a ``PoseStamped`` topic
+or from ``/tf`` + ``/tf_static`` (``world_frame`` -> ``camera_frame``, interpolated). A message
+that cannot be decoded, a frame that does not validate, or an anchor without partners is skipped
+and counted in :attr:`BagFrameSource.stats` by reason; a replay never raises for bad data.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections import Counter, defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from octosplat.core.errors import ValidationError
+from octosplat.core.interfaces import PluginConfig
+from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth
+from octosplat.io.mcap_salvage import SalvageReport, salvage_messages
+from octosplat.io.ros_messages import (
+    CAMERA_INFO,
+    IMAGE,
+    POSE_STAMPED,
+    R_BODY_OPTICAL,
+    TF_MESSAGE,
+    camera_info_msg,
+    decode_camera_info,
+    decode_color,
+    decode_confidence,
+    decode_depth,
+    decode_labels,
+    decode_pose,
+    decode_transform,
+    image_msg,
+    peek_header_stamp,
+    pose_stamped_msg,
+    stamp_ns,
+    typestore,
+)
+from octosplat.io.tf_tree import TfTree
+
+log = logging.getLogger(__name__)
+
+RESTAMP_NS = 1_000_000
+
+__all__ = ["BagFrameSource", "BagRecorder", "BagTopics", "ReplayStats", "inspect_bag", "read_bag"]
+
+
+class BagTopics(PluginConfig):
+    """Topic and frame names of a recorded bag (defaults follow realsense2_camera's layout)."""
+
+    color: str = Field("/camera/color/image_raw", description="Colour image topic (sensor_msgs/Image).")
+    depth: str = Field(
+        "/camera/depth/image_raw", description="Depth image topic, registered to the colour image."
+    )
+    labels: str | None = Field("/octosplat/labels", description="Per-pixel class image topic, or None.")
+    confidence: str | None = Field(
+        "/octosplat/confidence", description="Per-pixel confidence topic, or None."
+    )
+    camera_info: str = Field("/camera/color/camera_info", description="Colour camera intrinsics topic.")
+    pose: str | None = Field("/camera/pose", description="Camera pose topic (geometry_msgs/PoseStamped).")
+    tf: str | None = Field("/tf", description="Dynamic transforms topic (tf2_msgs/TFMessage), for replay.")
+    tf_static: str | None = Field("/tf_static", description="Static transforms topic, for replay.")
+    gt_labels: str | None = Field("/octosplat/ground_truth/labels", description="Simulator true classes.")
+    gt_depth: str | None = Field("/octosplat/ground_truth/depth", description="Simulator noise-free depth.")
+    gt_instances: str | None = Field(
+        "/octosplat/ground_truth/instances", description="Simulator instance ids."
+    )
+    world_frame: str = Field("world", description="Frame the camera pose is expressed in.")
+    camera_frame: str = Field(
+        "camera_color_optical_frame", description="Camera frame name (an optical frame, REP 103)."
+    )
+
+
+# ----------------------------------------------------------------------------- recording
+
+
+class BagRecorder:
+    """Write frames to a new rosbag2 (version 9, MCAP storage) folder.
+
+    Args:
+        path: the bag folder to create (must not exist).
+        topics: topic and frame names.
+        durable: seal each frame into its own MCAP chunk and flush it, so a killed process
+            loses at most the frame being written.
+        fsync: also fsync after each frame (survives power loss; slower).
+
+    Raises:
+        ValidationError: when ``path`` exists already.
+    """
+
+    def __init__(
+        self, path: str | Path, topics: BagTopics | None = None, *, durable: bool = True, fsync: bool = False
+    ) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise ValidationError("bag.path", str(self.path), "a path that does not exist yet")
+        self.topics = topics or BagTopics()
+        self.durable = durable
+        self.fsync = fsync
+        self.frames_written = 0
+        self.restamped = 0
+        self._last_stamp = -1
+        self._connections: dict[str, Any] = {}
+        self._flush_warned = False
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.open()
+        self._closed = False
+
+    def __enter__(self) -> BagRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _connection(self, topic: str, msgtype: str) -> Any:
+        conn = self._connections.get(topic)
+        if conn is None:
+            conn = self._writer.add_connection(topic, msgtype, typestore=typestore())
+            self._connections[topic] = conn
+        return conn
+
+    def _put(self, topic: str | None, msg: Any, stamp: int) -> None:
+        if topic is None:
+            return
+        msgtype = msg.__msgtype__
+        raw = typestore().serialize_cdr(msg, msgtype)
+        self._writer.write(self._connection(topic, msgtype), stamp, raw)
+
+    def _stamp(self, frame: Frame, stamp: int | None) -> int:
+        s = int(round(frame.timestamp * 1e9)) if stamp is None else int(stamp)
+        if s < 0:
+            raise ValidationError("frame.timestamp", frame.timestamp, "a time >= 0")
+        if s <= self._last_stamp:
+            if self.restamped == 0:
+                log.warning("frame stamps are not increasing; recording them 1 ms apart")
+            self.restamped += 1
+            s = self._last_stamp + RESTAMP_NS
+        self._last_stamp = s
+        return s
+
+    def write(self, frame: Frame, stamp: int | None = None) -> int:
+        """Record ``frame``; returns the header stamp used (ns).
+
+        Args:
+            frame: a validated frame.
+            stamp: header stamp in ns (default ``frame.timestamp``).
+
+        Raises:
+            ValidationError: when the recorder is closed or the frame is not a :class:`Frame`.
+        """
+        if self._closed:
+            raise ValidationError("bag", str(self.path), "an open recorder")
+        if not isinstance(frame, Frame):
+            raise ValidationError("frame", type(frame).__name__, "a Frame")
+        t = self.topics
+        s = self._stamp(frame, stamp)
+        cam = t.camera_frame
+        self._put(t.camera_info, camera_info_msg(frame.intrinsics, s, cam), s)
+        self._put(t.pose, pose_stamped_msg(frame.T_world_cam, s, t.world_frame), s)
+        self._put(t.color, image_msg(frame.rgb, "rgb8", s, cam), s)
+        self._put(t.depth, image_msg(frame.depth, "32FC1", s, cam), s)
+        if frame.labels is not None:
+            self._put(t.labels, image_msg(frame.labels.astype(np.uint8), "mono8", s, cam), s)
+            self._put(t.confidence, image_msg(frame.confidence, "32FC1", s, cam), s)
+        gt = frame.ground_truth
+        if gt is not None:
+            self._put(t.gt_labels, image_msg(np.asarray(gt.labels).astype(np.uint8), "mono8", s, cam), s)
+            self._put(t.gt_depth, image_msg(np.asarray(gt.depth, dtype=np.float32), "32FC1", s, cam), s)
+            self._put(
+                t.gt_instances, image_msg(np.asarray(gt.instances).astype(np.int32), "32SC1", s, cam), s
+            )
+        self.frames_written += 1
+        if self.durable:
+            self._seal()
+        return s
+
+    def _seal(self) -> None:
+        """Close the pending MCAP chunk and flush it (rosbags' writer keeps chunks in memory)."""
+        storage = getattr(self._writer, "storage", None)
+        try:
+            if storage.chunk.bio.tell():
+                storage.close_chunk()
+            storage.bio.flush()
+            if self.fsync:
+                os.fsync(storage.bio.fileno())
+        except AttributeError:
+            if not self._flush_warned:
+                log.warning("this rosbags version hides its MCAP chunks; frames are sealed only on close")
+                self._flush_warned = True
+
+    def close(self) -> None:
+        """Finish the bag (index, footer, ``metadata.yaml``); safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.close()
+
+
+# ----------------------------------------------------------------------------- message sources
+
+
+class _Source:
+    """Messages of a bag in log-time order, from rosbags or, for a torn MCAP, the salvage scan."""
+
+    def __init__(self, path: Path) -> None:
+        from rosbags.rosbag2 import Reader, ReaderError
+
+        if not path.exists():
+            raise FileNotFoundError(f"bag {path} does not exist")
+        self.path = path
+        self.salvage_files: list[Path] = []
+        self.report = SalvageReport()
+        self.topics: dict[str, str] = {}
+        try:
+            with Reader(path) as reader:
+                self.topics = {c.topic: c.msgtype for c in reader.connections}
+        except (ReaderError, FileNotFoundError, OSError, ValueError) as e:
+            files = sorted(path.glob("*.mcap")) if path.is_dir() else [path] if path.suffix == ".mcap" else []
+            if not files:
+                raise ValidationError("bag", f"{path}: {e}", "a readable rosbag2 or MCAP file") from None
+            log.warning("bag %s is not closed (%s); salvaging its complete messages", path, e)
+            self.salvage_files = files
+            try:
+                for _ in self._salvage(set()):
+                    pass
+            except ValueError as e2:
+                raise ValidationError("bag", str(e2), "a rosbag2 or MCAP file") from None
+
+    @property
+    def salvaged(self) -> bool:
+        return bool(self.salvage_files)
+
+    def _salvage(self, wanted: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
+        self.report = SalvageReport()
+        for f in self.salvage_files:
+            for topic, msgtype, t, raw in salvage_messages(f, self.report):
+                if topic in wanted:
+                    yield topic, msgtype, t, raw
+        self.topics = dict(self.report.topics)
+
+    def messages(self, wanted: set[str]) -> Iterator[tuple[str, str, int, bytes]]:
+        if self.salvaged:
+            yield from self._salvage(wanted)
+            return
+        from rosbags.rosbag2 import Reader
+
+        with Reader(self.path) as reader:
+            conns = [c for c in reader.connections if c.topic in wanted]
+            for c, t, raw in reader.messages(connections=conns):
+                yield c.topic, c.msgtype, t, raw
+
+
+def inspect_bag(path: str | Path) -> dict[str, str]:
+    """``{topic: message type}`` of a bag (closed or salvaged)."""
+    return dict(_Source(Path(path)).topics)
+
+
+# ----------------------------------------------------------------------------- replay
+
+
+@dataclass
+class ReplayStats:
+    """What a replay produced and what it skipped.
+
+    Attributes:
+        frames: frames yielded.
+        messages: messages read in the synchronisation pass.
+        skipped: reason -> count of skipped messages (``"corrupt /camera/depth/image_raw"``) and
+            frames (``"unmatched depth"``, ``"invalid frame.labels"``, ``"no pose"``); a message
+            that is unreadable in the first pass is counted, and so is the frame it leaves
+            without a partner.
+        notes: reason -> count of non-fatal events (``"camera_info nearest"``,
+            ``"confidence missing"``).
+        salvaged: True when the bag was not closed and was read by the salvage scan.
+        unread_bytes: torn tail left unread by the salvage scan.
+    """
+
+    frames: int = 0
+    messages: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    notes: Counter = field(default_factory=Counter)
+    salvaged: bool = False
+    unread_bytes: int = 0
+
+    @property
+    def total_skipped(self) -> int:
+        """Sum of all skip counts."""
+        return int(sum(self.skipped.values()))
+
+
+_IMAGE_ROLES = ("color", "depth", "labels", "confidence", "gt_labels", "gt_depth", "gt_instances")
+_EXPECTED = {
+    **{r: IMAGE for r in _IMAGE_ROLES},
+    "camera_info": CAMERA_INFO,
+    "pose": POSE_STAMPED,
+    "tf": TF_MESSAGE,
+    "tf_static": TF_MESSAGE,
+}
+
+
+class _Stream:
+    """Header stamps (sorted) and message ordinals of one image topic."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[int, int]] = []
+
+    def finish(self) -> None:
+        self.items.sort()
+        self.stamps = np.array([s for s, _ in self.items], dtype=np.int64)
+
+    def nearest(self, stamp: int, tol: int) -> int | None:
+        if not self.items:
+            return None
+        i = int(np.searchsorted(self.stamps, stamp))
+        best = min(
+            (j for j in (i - 1, i) if 0 <= j < len(self.items)), key=lambda j: abs(self.stamps[j] - stamp)
+        )
+        return self.items[best][1] if abs(int(self.stamps[best]) - stamp) <= tol else None
+
+
+class BagFrameSource:
+    """Frames replayed from a bag, with counts of what was skipped (see the module docstring).
+
+    Iterating reads the bag twice: a first pass collects header stamps, intrinsics and poses
+    (small messages only) and plans which messages form each frame; the second decodes only
+    the images it needs, holding them only until their frame is complete. Each iteration starts
+    over and resets :attr:`stats`.
+
+    Args:
+        path: a rosbag2 folder, an ``.mcap`` file, or an unclosed bag folder.
+        topics: topic and frame names.
+        sync_tolerance: seconds two header stamps may differ and still belong to one frame.
+        pose_source: ``"pose"`` (PoseStamped topic), ``"tf"`` or ``"auto"`` (pose if present).
+        camera_frame_is_optical: False when ``topics.camera_frame`` is a body frame (x forward,
+            z up); the REP 103 optical rotation is then applied.
+        tf_max_gap: largest gap (s) between two /tf samples that is interpolated.
+        intrinsics: camera to use when the bag has no ``CameraInfo``.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        topics: BagTopics | None = None,
+        *,
+        sync_tolerance: float = 0.015,
+        pose_source: Literal["auto", "pose", "tf"] = "auto",
+        camera_frame_is_optical: bool = True,
+        tf_max_gap: float = 0.5,
+        intrinsics: CameraIntrinsics | None = None,
+    ) -> None:
+        if not (np.isfinite(sync_tolerance) and sync_tolerance >= 0):
+            raise ValidationError("sync_tolerance", sync_tolerance, "seconds >= 0")
+        if pose_source not in ("auto", "pose", "tf"):
+            raise ValidationError("pose_source", pose_source, "'auto', 'pose' or 'tf'")
+        self.path = Path(path)
+        self.topics = topics or BagTopics()
+        self.tol = int(round(sync_tolerance * 1e9))
+        self.pose_source = pose_source
+        self.camera_frame_is_optical = camera_frame_is_optical
+        self.tf_max_gap = tf_max_gap
+        self.intrinsics = intrinsics
+        self.stats = ReplayStats()
+        self._source = _Source(self.path)
+
+    # -- pass 1 -------------------------------------------------------------------------
+
+    def _roles(self) -> dict[str, str]:
+        t = self.topics
+        named = {r: getattr(t, r) for r in (*_IMAGE_ROLES, "camera_info", "pose", "tf", "tf_static")}
+        present = self._source.topics
+        return {topic: role for role, topic in named.items() if topic and topic in present}
+
+    def _scan(self, roles: dict[str, str]):
+        ts = typestore()
+        streams: dict[str, _Stream] = defaultdict(_Stream)
+        infos: list[tuple[int, CameraIntrinsics]] = []
+        poses: list[tuple[int, np.ndarray]] = []
+        tree = TfTree(tolerance=self.tol / 1e9, max_gap=self.tf_max_gap)
+        st = self.stats
+        for ordinal, (topic, msgtype, _t, raw) in enumerate(self._source.messages(set(roles))):
+            st.messages += 1
+            role = roles[topic]
+            if msgtype != _EXPECTED[role]:
+                st.skipped[f"type {msgtype} on {topic}"] += 1
+                continue
+            try:
+                if role in _IMAGE_ROLES:
+                    streams[role].items.append((peek_header_stamp(raw), ordinal))
+                elif role == "camera_info":
+                    msg = ts.deserialize_cdr(raw, msgtype)
+                    infos.append((stamp_ns(msg.header), decode_camera_info(msg)))
+                elif role == "pose":
+                    msg = ts.deserialize_cdr(raw, msgtype)
+                    if msg.header.frame_id.lstrip("/") not in ("", self.topics.world_frame):
+                        st.skipped[f"pose in frame {msg.header.frame_id!r}"] += 1
+                        continue
+                    poses.append((stamp_ns(msg.header), decode_pose(msg.pose)))
+                else:
+                    msg = ts.deserialize_cdr(raw, msgtype)
+                    for tr in msg.transforms:
+                        tree.add(
+                            tr.header.frame_id,
+                            tr.child_frame_id,
+                            decode_transform(tr.transform),
+                            stamp_ns(tr.header),
+                            static=role == "tf_static",
+                        )
+            except Exception as e:  # noqa: BLE001 - any decoding failure of bad data is counted
+                st.skipped[f"corrupt {topic}"] += 1
+                log.debug("skipping message %d on %s: %s", ordinal, topic, e)
+        for s in streams.values():
+            s.finish()
+        infos.sort(key=lambda x: x[0])
+        poses.sort(key=lambda x: x[0])
+        return streams, infos, poses, tree
+
+    def _nearest(self, items: list[tuple[int, Any]], stamp: int, tol: int | None) -> Any:
+        if not items:
+            return None
+        stamps = [s for s, _ in items]
+        i = int(np.searchsorted(stamps, stamp))
+        best = min((j for j in (i - 1, i) if 0 <= j < len(items)), key=lambda j: abs(stamps[j] - stamp))
+        if tol is not None and abs(stamps[best] - stamp) > tol:
+            return None
+        return items[best][1]
+
+    def _pose(self, stamp: int, source: str, poses, tree: TfTree) -> np.ndarray | None:
+        if source == "pose":
+            return self._nearest(poses, stamp, self.tol)
+        T = tree.lookup(self.topics.world_frame, self.topics.camera_frame, stamp)
+        if T is not None and not self.camera_frame_is_optical:
+            fix = np.eye(4)
+            fix[:3, :3] = R_BODY_OPTICAL
+            T = T @ fix
+        return T
+
+    def _plan(self, roles: dict[str, str]):
+        streams, infos, poses, tree = self._scan(roles)
+        st = self.stats
+        have = set(roles.values())
+        source = self.pose_source
+        if source == "auto":
+            source = "pose" if "pose" in have else "tf"
+        plans = []
+        colour = streams.get("color")
+        for stamp, ordinal in colour.items if colour else []:
+            parts = {"color": ordinal}
+            depth = streams["depth"].nearest(stamp, self.tol) if "depth" in streams else None
+            if depth is None:
+                st.skipped["unmatched depth"] += 1
+                continue
+            parts["depth"] = depth
+            lab = streams["labels"].nearest(stamp, self.tol) if "labels" in streams else None
+            if lab is not None:
+                parts["labels"] = lab
+                conf = streams["confidence"].nearest(stamp, self.tol) if "confidence" in streams else None
+                if conf is not None:
+                    parts["confidence"] = conf
+            elif "labels" in streams:
+                st.notes["no labels"] += 1
+            gt = {
+                r: streams[r].nearest(stamp, self.tol)
+                for r in ("gt_labels", "gt_depth", "gt_instances")
+                if r in streams
+            }
+            if len(gt) == 3 and all(v is not None for v in gt.values()):
+                parts.update(gt)
+            K = self._nearest(infos, stamp, self.tol)
+            if K is None and infos:
+                K = self._nearest(infos, stamp, None)
+                st.notes["camera_info nearest"] += 1
+            K = K or self.intrinsics
+            if K is None:
+                st.skipped["no camera_info"] += 1
+                continue
+            T = self._pose(stamp, source, poses, tree)
+            if T is None:
+                st.skipped["no pose"] += 1
+                continue
+            plans.append((stamp, parts, K, T))
+        return plans
+
+    # -- pass 2 -------------------------------------------------------------------------
+
+    def __iter__(self) -> Iterator[Frame]:
+        self.stats = st = ReplayStats(salvaged=self._source.salvaged)
+        roles = self._roles()
+        if "color" not in roles.values():
+            st.skipped["no colour topic"] += 1
+            log.warning("bag %s has no colour topic %s", self.path, self.topics.color)
+            return
+        plans = self._plan(roles)
+        needed: Counter = Counter(o for _, parts, _, _ in plans for o in parts.values())
+        raw_by_ordinal: dict[int, tuple[str, bytes]] = {}
+        nxt = 0
+        for ordinal, (topic, _msgtype, _t, raw) in enumerate(self._source.messages(set(roles))):
+            if ordinal in needed:
+                raw_by_ordinal[ordinal] = (topic, raw)
+            while nxt < len(plans) and all(o in raw_by_ordinal for o in plans[nxt][1].values()):
+                frame = self._build(plans[nxt], raw_by_ordinal)
+                for o in plans[nxt][1].values():
+                    needed[o] -= 1
+                    if needed[o] <= 0:
+                        raw_by_ordinal.pop(o, None)
+                nxt += 1
+                if frame is not None:
+                    st.frames += 1
+                    yield frame
+        if nxt < len(plans):
+            st.skipped["incomplete at end of bag"] += len(plans) - nxt
+        st.unread_bytes = self._source.report.unread_bytes if self._source.salvaged else 0
+        log.info("replayed %d frames from %s; skipped %s", st.frames, self.path, dict(st.skipped) or "none")
+
+    def _build(self, plan, raws: dict[int, tuple[str, bytes]]) -> Frame | None:
+        stamp, parts, K, T = plan
+        ts = typestore()
+        st = self.stats
+        decoded: dict[str, np.ndarray] = {}
+        decoders = {
+            "color": decode_color,
+            "depth": decode_depth,
+            "labels": decode_labels,
+            "confidence": decode_confidence,
+            "gt_labels": decode_labels,
+            "gt_depth": decode_depth,
+            "gt_instances": decode_labels,
+        }
+        for role, ordinal in parts.items():
+            topic, raw = raws[ordinal]
+            try:
+                decoded[role] = decoders[role](ts.deserialize_cdr(raw, IMAGE))
+            except ValidationError as e:
+                st.skipped[f"invalid {e.field}"] += 1
+                return None
+            except Exception as e:  # noqa: BLE001 - corrupt CDR raises many kinds of errors
+                st.skipped[f"corrupt {topic}"] += 1
+                log.debug("corrupt message on %s: %s", topic, e)
+                return None
+        labels, conf = decoded.get("labels"), decoded.get("confidence")
+        if labels is not None and conf is None:
+            conf = np.ones(labels.shape, dtype=np.float32)
+            st.notes["confidence missing"] += 1
+        gt = None
+        try:
+            if "gt_labels" in decoded:
+                gt = self._ground_truth(decoded)
+            return Frame(
+                rgb=decoded["color"],
+                depth=decoded["depth"],
+                intrinsics=K,
+                T_world_cam=T,
+                timestamp=stamp / 1e9,
+                labels=labels,
+                confidence=conf,
+                ground_truth=gt,
+                frame_id=st.frames,
+                extras={"stamp_ns": stamp},
+            )
+        except ValidationError as e:
+            st.skipped[f"invalid {e.field}"] += 1
+            log.debug("frame at %d ns rejected: %s", stamp, e)
+            return None
+
+    @staticmethod
+    def _ground_truth(decoded: dict[str, np.ndarray]) -> GroundTruth:
+        shape = decoded["color"].shape[:2]
+        for role in ("gt_labels", "gt_instances", "gt_depth"):
+            if decoded[role].shape != shape:
+                raise ValidationError(
+                    f"frame.ground_truth.{role[3:]}", f"shape {decoded[role].shape}", f"{shape}"
+                )
+        return GroundTruth(decoded["gt_labels"], decoded["gt_instances"], decoded["gt_depth"])
+
+
+def read_bag(path: str | Path, topics: BagTopics | None = None, **options: Any) -> Iterator[Frame]:
+    """Frames of a bag, validated and synchronised (options as :class:`BagFrameSource`).
+
+    Use :class:`BagFrameSource` directly to read the skip counts afterwards.
+    """
+    return iter(BagFrameSource(path, topics, **options))
