@@ -28,6 +28,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -38,6 +39,7 @@ from scipy.spatial import ConvexHull, QhullError, cKDTree
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import PluginConfig
 from octosplat.eval.geometry import as_points
+from octosplat.io.atomic import write_csv
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +59,7 @@ __all__ = [
     "phenotyping_accuracy",
     "radius_outlier_mask",
     "statistical_outlier_mask",
+    "write_fruits_csv",
 ]
 
 
@@ -262,6 +265,11 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
         relabel[old] = new_id
     labels[kept_idx] = np.where(cl >= 0, relabel[np.maximum(cl, 0)], -1)
     return PhenotypingResult(fruits, labels, removed, noise, nonfinite, degenerate)
+
+
+def write_fruits_csv(path: str | Path, result: PhenotypingResult) -> Path:
+    """Write ``fruits.csv`` (columns :data:`FRUITS_CSV_FIELDS`) atomically; returns the path."""
+    return write_csv(path, result.rows(), FRUITS_CSV_FIELDS)
 
 
 # ----------------------------------------------------------------------------- accuracy
