@@ -12,14 +12,17 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
+from octosplat.core.geometry import invert
 from octosplat.core.native import cache_root
+from octosplat.core.types import Viewpoint, check_rigid
 from octosplat.io.atomic import write_npz
 from octosplat.robot.model import NUM_JOINTS, ArmModel
 
@@ -426,3 +429,44 @@ class ReachabilityTable:
         pos_err[~found], ang_err[~found] = np.inf, np.inf
         ok = (pos_err <= cfg.max_position_error) & (ang_err <= np.deg2rad(cfg.max_angle_error_deg))
         return Projection(q, T, pos_err, ang_err, chosen.astype(np.int64), ok)
+
+    def project_viewpoints(
+        self, viewpoints: Sequence[Viewpoint], T_world_base: np.ndarray, current: np.ndarray | None = None
+    ) -> tuple[list[Viewpoint], Projection]:
+        """World-frame candidates onto reachable poses for the mobile base at ``T_world_base``.
+
+        Args:
+            viewpoints: candidates (their ``T_world_cam`` is the wish).
+            T_world_base: [4, 4] mobile-base pose the joints will refer to.
+            current: [6] current joints, for the joint-motion tie-break.
+
+        Returns:
+            Copies of the candidates within tolerance, carrying the projected ``T_world_cam``
+            (exact FK), ``joints`` and ``T_world_base``, and the projection of all candidates
+            (for the errors of those dropped).
+        """
+        T_world_base = check_rigid(T_world_base, "T_world_base")
+        T_world_arm = T_world_base @ self.model.T_base_arm
+        wish = (
+            np.stack([np.asarray(vp.T_world_cam, dtype=np.float64) for vp in viewpoints])
+            if viewpoints
+            else None
+        )
+        T_arm_cam = invert(T_world_arm)[None] @ wish if wish is not None else np.zeros((0, 4, 4))
+        pr = self.project(T_arm_cam, current)
+        out = [
+            replace(
+                vp,
+                T_world_cam=T_world_arm @ pr.T_arm_cam[i],
+                joints=pr.joints[i].copy(),
+                T_world_base=T_world_base,
+            )
+            for i, vp in enumerate(viewpoints)
+            if pr.ok[i]
+        ]
+        return out, pr
+
+    def workspace_center(self, T_world_base: np.ndarray) -> np.ndarray:
+        """[3] the shoulder (centre of the reachable ball of radius :attr:`reach`) in world coordinates."""
+        T = np.asarray(T_world_base, dtype=np.float64) @ self.model.T_base_arm
+        return T[:3, :3] @ self.shoulder + T[:3, 3]

@@ -1,0 +1,257 @@
+"""One planning step: sampling -> reachability -> collision filter -> gains -> top K -> graph search.
+
+Gains come from the GainMetric plugins passed in: the exploration metric (UVC) scores frontier
+and bootstrap candidates, the exploitation metric (OSAMCEP) scores fruit candidates; each
+category is normalised by its best gain before the top-K cut. :func:`plan_step` returns the
+viewpoints to execute and the time spent in every stage; it moves nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from octosplat.core.errors import ValidationError
+from octosplat.core.interfaces import UNKNOWN, GainMetric, OccupancyMap, Planner
+from octosplat.core.types import CameraIntrinsics, Target, Viewpoint
+from octosplat.planning.filtering import CollisionChecker
+from octosplat.planning.graph import GraphPlanner
+from octosplat.planning.sampling import (
+    SamplerConfig,
+    Workspace,
+    bootstrap_viewpoints,
+    exploitation_viewpoints,
+    exploration_viewpoints,
+    frontier_targets,
+)
+from octosplat.robot.reachability import ReachabilityTable
+
+log = logging.getLogger(__name__)
+
+EXPLORATION_KINDS = ("exploration", "bootstrap")
+STAGES = ("sampling", "reachability", "collision", "gains", "graph")
+_ROLL_BIN = 0.05  # radians: joint-6 values closer than this are the same projected pose
+_KEY_OFFSET = 1 << 20
+
+
+@dataclass
+class PlanStepResult:
+    """What one planning step produced.
+
+    Attributes:
+        viewpoints: the viewpoints to execute, in order (at most ``k_exec``).
+        candidates: the top-K scored candidates the graph was built from (normalised gains).
+        frontiers: the frontier targets sampled around (exploration ``target_id`` indexes it).
+        raw_gains: [K] gains of ``candidates`` before normalisation.
+        timings: seconds spent per stage (:data:`STAGES`) and in total.
+        counts: candidates left after each stage and what the filter dropped.
+    """
+
+    viewpoints: list[Viewpoint]
+    candidates: list[Viewpoint]
+    frontiers: list[Target]
+    raw_gains: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+
+def normalise_per_category(viewpoints: Sequence[Viewpoint], raw: np.ndarray) -> np.ndarray:
+    """[N] gains divided by the best gain of their category (exploration incl. bootstrap, and
+    exploitation), so each category's best is 1; non-finite or negative gains become 0."""
+    raw = np.asarray(raw, dtype=np.float64)
+    bad = ~np.isfinite(raw) | (raw < 0)
+    if bad.any():
+        log.warning("gains: %d non-finite or negative gains set to 0", int(bad.sum()))
+    g = np.where(bad, 0.0, raw)
+    explore = np.array([vp.kind in EXPLORATION_KINDS for vp in viewpoints], dtype=bool)
+    out = np.zeros_like(g)
+    for mask in (explore, ~explore):
+        if mask.any() and g[mask].max() > 0:
+            out[mask] = g[mask] / g[mask].max()
+    return out
+
+
+def top_k(viewpoints: Sequence[Viewpoint], k: int) -> list[Viewpoint]:
+    """The ``k`` viewpoints of highest ``gain``, best first (stable: the earlier wins a tie)."""
+    order = np.argsort([-vp.gain for vp in viewpoints], kind="stable")
+    return [viewpoints[i] for i in order[:k]]
+
+
+def _dedupe(viewpoints: list[Viewpoint], table_rows: np.ndarray, errors: np.ndarray) -> list[Viewpoint]:
+    """One viewpoint per projected pose (table row and joint-6 bin), the closest to its wish."""
+    best: dict[tuple[int, int], int] = {}
+    for i, vp in enumerate(viewpoints):
+        key = (int(table_rows[i]), int(np.round(vp.joints[5] / _ROLL_BIN)))
+        if key not in best or errors[i] < errors[best[key]]:
+            best[key] = i
+    return [viewpoints[i] for i in sorted(best.values())]
+
+
+def ray_directions(intrinsics: CameraIntrinsics, nx: int, ny: int) -> np.ndarray:
+    """[nx * ny, 3] unit camera-frame directions through an even grid of image points."""
+    u = (np.arange(nx) + 0.5) * intrinsics.width / nx
+    v = (np.arange(ny) + 0.5) * intrinsics.height / ny
+    U, V = np.meshgrid(u, v)
+    d = np.stack(
+        [(U - intrinsics.cx) / intrinsics.fx, (V - intrinsics.cy) / intrinsics.fy, np.ones_like(U)], -1
+    )
+    d = d.reshape(-1, 3)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def informative_voxels(
+    occupancy: OccupancyMap,
+    viewpoints: Sequence[Viewpoint],
+    intrinsics: CameraIntrinsics,
+    rays: tuple[int, int] = (8, 6),
+    max_range: float = 1.0,
+) -> list[np.ndarray]:
+    """Per viewpoint, the int64 ids of the unknown voxels its rays cross before the first
+    occupied voxel (a coarse ``rays`` grid over the image, up to ``max_range`` metres)."""
+    if not viewpoints:
+        return []
+    d_cam = ray_directions(intrinsics, *rays)
+    T = np.stack([np.asarray(vp.T_world_cam, dtype=np.float64) for vp in viewpoints])
+    dirs = np.einsum("nij,rj->nri", T[:, :3, :3], d_cam).reshape(-1, 3)
+    origins = np.repeat(T[:, :3, 3], len(d_cam), axis=0)
+    runs = occupancy.cast(origins, dirs, max_range)
+    res = float(occupancy.resolution)
+    keys = np.floor(np.asarray(runs.centers) / res).astype(np.int64) + _KEY_OFFSET
+    ids = (keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]
+    unknown = np.asarray(runs.state) == UNKNOWN
+    per_ray = len(d_cam)
+    out = []
+    for i in range(len(viewpoints)):
+        lo, hi = runs.offsets[i * per_ray], runs.offsets[(i + 1) * per_ray]
+        out.append(np.unique(ids[lo:hi][unknown[lo:hi]]))
+    return out
+
+
+def _score(
+    occupancy: OccupancyMap,
+    candidates: list[Viewpoint],
+    gains: Mapping[str, GainMetric],
+    fruit: Sequence[Target],
+    frontiers: Sequence[Target],
+) -> np.ndarray:
+    raw = np.zeros(len(candidates))
+    explore = np.array([vp.kind in EXPLORATION_KINDS for vp in candidates], dtype=bool)
+    for mask, name, targets in ((explore, "exploration", frontiers), (~explore, "exploitation", fruit)):
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            continue
+        if name not in gains:
+            raise ValidationError(f"gains.{name}", "missing", "a GainMetric for every candidate category")
+        score = np.asarray(
+            gains[name].score(occupancy, [candidates[i] for i in idx], list(targets)), dtype=np.float64
+        )
+        if score.shape != (len(idx),):
+            raise ValidationError(f"gains.{name}", f"scores of shape {score.shape}", f"[{len(idx)}]")
+        raw[idx] = score
+    return raw
+
+
+def plan_step(
+    occupancy: OccupancyMap,
+    table: ReachabilityTable,
+    planner: Planner,
+    gains: Mapping[str, GainMetric],
+    current: Viewpoint,
+    T_world_base: np.ndarray,
+    config: SamplerConfig | None = None,
+    targets: Sequence[Target] = (),
+    intrinsics: CameraIntrinsics | None = None,
+) -> PlanStepResult:
+    """Sample, project, filter, score and search; return what to execute next.
+
+    Args:
+        occupancy: the (low-resolution) occupancy map.
+        table: the arm's reachable poses.
+        planner: the planner (a :class:`GraphPlanner` also gets voxel sets and an edge check).
+        gains: ``{"exploration": UVC, "exploitation": OSAMCEP}`` metrics.
+        current: the current viewpoint (camera pose and joints).
+        T_world_base: [4, 4] mobile-base pose for this step.
+        config: the ``sampler:`` section.
+        targets: fruit targets (from :mod:`octosplat.planning.targets`).
+        intrinsics: the camera, for the ``union`` utility's voxel sets (null: 60 deg, 4:3).
+
+    Returns:
+        The :class:`PlanStepResult`; no viewpoints when nothing reachable and free is left.
+    """
+    config = config or SamplerConfig()
+    timings: dict[str, float] = {}
+    counts: dict[str, int] = {}
+    t_start = t = time.perf_counter()
+
+    def lap(stage: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        timings[stage] = now - t
+        t = now
+
+    # 1. sampling
+    cfg_robot = table.model.config
+    workspace = Workspace(table.workspace_center(T_world_base), table.reach + cfg_robot.max_position_error)
+    targets = list(targets)
+    frontiers = frontier_targets(occupancy.frontiers(), config, workspace)
+    sampled = exploitation_viewpoints(targets, config, workspace) + exploration_viewpoints(frontiers, config)
+    if config.bootstrap:
+        sampled += bootstrap_viewpoints(T_world_base, config)
+    counts["sampled"] = len(sampled)
+    lap("sampling")
+
+    # 2. reachability
+    reachable, pr = table.project_viewpoints(sampled, T_world_base, current.joints)
+    reachable = _dedupe(reachable, pr.table_index[pr.ok], pr.position_error[pr.ok])
+    for i in range(len(targets)):
+        mine = np.array([vp.kind == "exploitation" and vp.target_id == i for vp in sampled], dtype=bool)
+        if mine.any() and not pr.ok[mine].any():
+            log.info(
+                "target %d: no reachable viewpoint within tolerance (closest %.2f m, %.0f deg off)",
+                i,
+                float(pr.position_error[mine].min()),
+                float(np.degrees(pr.angle_error[mine].min())),
+            )
+    counts["reachable"] = len(reachable)
+    lap("reachability")
+
+    # 3. collision filter
+    checker = CollisionChecker(occupancy, table.model, T_world_base, current.position, config.collision)
+    free, stats = checker.filter(reachable, current.joints)
+    counts["collision_free"] = len(free)
+    counts["dropped_pose"], counts["dropped_path"] = stats.dropped_pose, stats.dropped_path
+    lap("collision")
+
+    # 4. gains, normalised per category, top K
+    raw = _score(occupancy, free, gains, targets, frontiers) if free else np.zeros(0)
+    norm = normalise_per_category(free, raw)
+    for vp, g in zip(free, norm):
+        vp.gain = float(g)
+    raw_of = {id(vp): r for vp, r in zip(free, raw)}
+    best = top_k(free, config.top_k)
+    counts["top_k"] = len(best)
+    lap("gains")
+
+    # 5. graph search
+    if isinstance(planner, GraphPlanner):
+        voxels = None
+        if planner.config.utility == "union":
+            camera = intrinsics or CameraIntrinsics.from_fov(640, 480, 60.0)
+            voxels = informative_voxels(occupancy, best, camera)
+        edge_ok = None
+        if config.collision.check_path:
+            edge_ok = lambda qa, qb: ~checker.segments_collide(qa, qb)  # noqa: E731
+        chosen = planner.plan(best, current, voxels=voxels, edge_ok=edge_ok)
+    else:
+        chosen = planner.plan(best, current)
+    counts["executed"] = len(chosen)
+    lap("graph")
+    timings["total"] = time.perf_counter() - t_start
+    return PlanStepResult(chosen, best, frontiers, np.array([raw_of[id(vp)] for vp in best]), timings, counts)
+
+
+__all__ = ["STAGES", "PlanStepResult", "informative_voxels", "normalise_per_category", "plan_step", "top_k"]
