@@ -208,16 +208,20 @@ def masked_ssim(
     Returns:
         ``(ssim or None, number of window centres used)``.
     """
-    smap = ssim_map(pred, target, window, sigma)
-    if smap.size == 0:
-        return None, 0
     pad = window // 2
     H, W = mask.shape
-    centres = mask[pad : H - pad, pad : W - pad]
+    if H < window or W < window:
+        return None, 0
+    centres = np.zeros_like(mask, dtype=bool)
+    centres[pad : H - pad, pad : W - pad] = mask[pad : H - pad, pad : W - pad]
     n = int(np.count_nonzero(centres))
     if n == 0:
         return None, 0
-    return float(smap[centres].mean()), n
+    # only windows centred on the mask matter: work on its bounding box grown by the window radius
+    rows, cols = np.flatnonzero(centres.any(axis=1)), np.flatnonzero(centres.any(axis=0))
+    y0, y1, x0, x1 = rows[0] - pad, rows[-1] + pad + 1, cols[0] - pad, cols[-1] + pad + 1
+    smap = ssim_map(pred[y0:y1, x0:x1], target[y0:y1, x0:x1], window, sigma)
+    return float(smap[centres[y0 + pad : y1 - pad, x0 + pad : x1 - pad]].mean()), n
 
 
 def confusion_matrix(

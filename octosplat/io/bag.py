@@ -111,17 +111,25 @@ class BagRecorder:
         path: the bag folder to create (must not exist).
         topics: topic and frame names.
         durable: seal each frame into its own MCAP chunk and flush it, so a killed process
-            loses at most the frame being written.
+            loses at most the frame being written. Without it rosbags keeps up to 1 MiB of
+            messages in memory (less than one 640x480 frame, but many small ones).
         fsync: also fsync after each frame (survives power loss; slower).
+        compress: zstd-compress each chunk (MCAP storage compression; smaller, costs CPU).
 
     Raises:
         ValidationError: when ``path`` exists already.
     """
 
     def __init__(
-        self, path: str | Path, topics: BagTopics | None = None, *, durable: bool = True, fsync: bool = False
+        self,
+        path: str | Path,
+        topics: BagTopics | None = None,
+        *,
+        durable: bool = True,
+        fsync: bool = False,
+        compress: bool = False,
     ) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         self.path = Path(path)
         if self.path.exists():
@@ -135,6 +143,8 @@ class BagRecorder:
         self._connections: dict[str, Any] = {}
         self._flush_warned = False
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
         self._closed = False
 

@@ -209,3 +209,19 @@ def test_view_without_fruit_gives_none_and_aggregate_skips_it() -> None:
 def test_confusion_matrix_ignores_out_of_range_labels() -> None:
     cm = confusion_matrix(np.array([0, 1, 2, 7]), np.array([0, 1, 1, 1]))
     assert cm.tolist() == [[1, 0, 0], [0, 1, 1], [0, 0, 0]]
+
+
+def test_masked_ssim_equals_the_full_map_averaged_over_the_mask() -> None:
+    """SSIM is computed on the mask's bounding box only; that must not change the value."""
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(size=(50, 70, 3)), rng.uniform(size=(50, 70, 3))
+    full = ssim_map(x, y)
+    cases = [(slice(0, 8), slice(None)), (slice(20, 30), slice(60, 70)), (slice(None), slice(None))]
+    for rows, cols in cases:
+        mask = np.zeros((50, 70), bool)
+        mask[rows, cols] = True
+        mask &= rng.uniform(size=mask.shape) > 0.3
+        s, n = masked_ssim(x, y, mask)
+        centres = mask[5:-5, 5:-5]
+        assert n == centres.sum() and s == pytest.approx(full[centres].mean(), rel=1e-12)
+    assert masked_ssim(x, y, np.pad(np.ones((50, 3), bool), ((0, 0), (0, 67)))) == (None, 0)  # border only

@@ -190,6 +190,22 @@ def test_truncated_final_chunk_keeps_earlier_frames(tmp_path: Path) -> None:
     shutil.rmtree(with_three)
 
 
+def test_compressed_bag_round_trips_and_salvages(tmp_path: Path) -> None:
+    frames = _frames(3)
+    bag = _record(tmp_path / "z", frames, compress=True)
+    for a, b in zip(frames, read_bag(bag)):
+        _assert_same_frame(a, b)
+    torn = tmp_path / "torn"
+    torn.mkdir()
+    data = next(bag.glob("*.mcap")).read_bytes()
+    (torn / "torn.mcap").write_bytes(data[: len(data) - 100])  # footer and summary gone
+    src = BagFrameSource(torn)
+    out = list(src)
+    assert src.stats.salvaged and len(out) == 3  # zstd chunks decompressed by the salvage scan
+    for a, b in zip(frames, out):
+        _assert_same_frame(a, b)
+
+
 def _writer(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> Writer:
     w = Writer(path, version=9, storage_plugin=storage)
     w.open()
