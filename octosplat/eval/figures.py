@@ -327,9 +327,13 @@ def top_view(
 
 
 def runtime_chart(
-    phases: Mapping[str, float], unit: str = "s", title: str = "runtime per phase"
+    phases: Mapping[str, float], unit: str = "s", title: str = "runtime per phase", total: float | None = None
 ) -> Image.Image:
-    """Horizontal bars, one per phase, labelled with the value and its share of the total."""
+    """Horizontal bars, one per phase, labelled with the value and its share of ``total``.
+
+    ``total`` defaults to the sum of the phases; pass the wall time when phases overlap (the
+    occupancy and splat mapping run in parallel), so shares are of the real elapsed time.
+    """
     items = [(str(k), float(v)) for k, v in phases.items() if v is not None and np.isfinite(v) and v >= 0]
     f, fs = font(15), font(13)
     probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
@@ -340,7 +344,7 @@ def runtime_chart(
     canvas = Image.new("RGB", (W, H), BG)
     draw = ImageDraw.Draw(canvas)
     draw.text((10, 10), title, fill=INK, font=f)
-    total = sum(v for _, v in items)
+    total = sum(v for _, v in items) if total is None else float(total)
     vmax = max([v for _, v in items] + [1e-12])
     palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
     if not items:

@@ -71,8 +71,9 @@ def metrics_table(values: Mapping[str, Any], reference: Mapping[str, Reference] 
     return "\n".join(lines)
 
 
-def _runtime_table(runtime: Mapping[str, float], unit: str) -> str:
-    total = sum(float(v) for v in runtime.values() if v is not None and math.isfinite(v))
+def _runtime_table(runtime: Mapping[str, float], unit: str, total: float | None) -> str:
+    if total is None:
+        total = sum(float(v) for v in runtime.values() if v is not None and math.isfinite(v))
     lines = [f"| phase | time [{unit}] | share |", "|---|---:|---:|"]
     for k, v in runtime.items():
         share = (
@@ -136,6 +137,7 @@ def write_report(
     camera_path: np.ndarray | None = None,
     runtime: Mapping[str, float] | None = None,
     runtime_unit: str = "s",
+    runtime_total: float | None = None,
     fruits: Sequence[Mapping[str, Any]] | None = None,
     notes: Sequence[str] | None = None,
     max_fruit_rows: int = 30,
@@ -157,6 +159,7 @@ def write_report(
         camera_path: [M, 3] executed camera positions in order.
         runtime: phase -> time (e.g. mean seconds per viewpoint).
         runtime_unit: unit of ``runtime`` values.
+        runtime_total: elapsed total when phases overlap (default: their sum).
         fruits: ``fruits.csv`` rows (see :data:`~octosplat.eval.phenotyping.FRUITS_CSV_FIELDS`).
         notes: free lines appended at the end (skipped frames, warnings).
         max_fruit_rows: fruits listed in the report (all are in fruits.csv).
@@ -189,11 +192,11 @@ def write_report(
         save_png(top_view(map_points, map_labels, camera_path), fig_dir / "map_top.png")
         md += ["## Map (top view)", "", "![map top view](figures/map_top.png)", ""]
     if runtime:
-        save_png(runtime_chart(runtime, unit=runtime_unit), fig_dir / "runtime.png")
+        save_png(runtime_chart(runtime, unit=runtime_unit, total=runtime_total), fig_dir / "runtime.png")
         md += [
             "## Runtime",
             "",
-            _runtime_table(runtime, runtime_unit),
+            _runtime_table(runtime, runtime_unit, runtime_total),
             "",
             "![runtime](figures/runtime.png)",
             "",

@@ -107,6 +107,12 @@ def test_runtime_bars_are_proportional() -> None:
     assert runtime_chart({}).width > 100  # nothing recorded still draws
 
 
+def test_overlapping_phases_use_the_given_total(tmp_path: Path) -> None:
+    phases = {"occupancy_mapping": 0.5, "splat_mapping": 2.0, "mapping": 2.0, "planning": 1.0}
+    text = write_report(tmp_path, runtime=phases, runtime_total=3.0).read_text()
+    assert "| splat_mapping | 2 | 66.7% |" in text and "| **total** | 3 | 100% |" in text
+
+
 def test_top_view_draws_classes_where_points_are() -> None:
     fruit = np.array([[0.0, 0.0, 0.5]] * 50)
     leaf = np.array([[1.0, 0.0, 0.5]] * 50)
