@@ -26,7 +26,12 @@ Which pixels count (the paper's protocol; "fruit" is :attr:`SemanticClass.FRUIT`
 * **mIoU** over background, fruit and leaf: rendered class = argmax of ``semantics``; pixels
   where the reference label is confident (and rendered, with ``exclude_unrendered``); per class
   IoU = TP / (TP + FP + FN); classes absent from both prediction and reference in a view are left
-  out of that view's mean.
+  out of that view's mean (``miou_protocol="all_pixels"``, the default). The published
+  reference scripts instead score only pixels whose reference class is not background and
+  average over the classes present in the reference (``miou_protocol="reference_foreground"``;
+  background predicted on a fruit or leaf pixel still counts against that class).
+* PSNR pools the squared error of the three channels; the reference scripts average three
+  per-channel PSNRs, which is never lower (by Jensen's inequality) and usually within 0.1 dB.
 
 A metric with no pixels to average over is ``None`` (never NaN); :func:`aggregate_view_metrics`
 averages each metric over the views where it is defined and reports how many those were.
@@ -37,6 +42,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -83,6 +89,11 @@ class ViewMetricsConfig(PluginConfig):
     )
     ssim_window: int = Field(11, ge=3, description="SSIM Gaussian window size in pixels (odd).")
     ssim_sigma: float = Field(1.5, gt=0.0, description="SSIM Gaussian window standard deviation in pixels.")
+    miou_protocol: Literal["all_pixels", "reference_foreground"] = Field(
+        "all_pixels",
+        description="all_pixels: every confident pixel, classes seen in either image; reference_foreground: "
+        "only non-background reference pixels, classes present in the reference.",
+    )
 
 
 @dataclass
@@ -93,8 +104,8 @@ class ViewMetrics:
         psnr: fruit-masked PSNR in dB, or None without fruit pixels.
         ssim: fruit-masked SSIM in [-1, 1], or None without fruit window centres.
         depth_l1: mean absolute depth error over fruit pixels with valid reference depth, metres.
-        miou: mean IoU over the classes present in prediction or reference, or None.
-        iou: [C] per-class IoU (background, fruit, leaf), None for an absent class.
+        miou: mean IoU over the scored classes (see ``miou_protocol``), or None.
+        iou: [C] per-class IoU (background, fruit, leaf), None for a class not scored.
         fruit_pixels: pixels in the fruit mask (PSNR).
         ssim_pixels: fruit window centres used by SSIM.
         depth_pixels: pixels used by depth L1.
@@ -342,8 +353,14 @@ def view_metrics_arrays(
     depth_l1 = float(np.abs(depth[depth_ok] - rd[depth_ok]).mean()) if n_depth else None
 
     pred_labels = np.argmax(semantics, axis=2)
-    cm = confusion_matrix(pred_labels, ref_labels, confident & rendered)
+    scored = confident & rendered
+    if cfg.miou_protocol == "reference_foreground":
+        scored &= ref_labels != int(SemanticClass.BACKGROUND)
+    cm = confusion_matrix(pred_labels, ref_labels, scored)
     iou = iou_from_confusion(cm)
+    if cfg.miou_protocol == "reference_foreground":
+        present = cm.sum(axis=1) > 0
+        iou = [v if present[c] else None for c, v in enumerate(iou)]
 
     return ViewMetrics(
         psnr=psnr,

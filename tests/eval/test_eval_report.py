@@ -157,8 +157,13 @@ def test_view_panel_from_render_and_fruits_csv(tmp_path: Path) -> None:
     labels = np.ones((H, W), np.int64)
     depth = np.full((H, W), 0.5, np.float32)
     gt = GroundTruth(labels, np.zeros((H, W), np.int64), depth)
-    frame = Frame(np.full((H, W, 3), 90, np.uint8), depth, CameraIntrinsics.from_fov(W, H, 60), np.eye(4),
-                  ground_truth=gt)  # fmt: skip
+    frame = Frame(
+        np.full((H, W, 3), 90, np.uint8),
+        depth,
+        CameraIntrinsics.from_fov(W, H, 60),
+        np.eye(4),
+        ground_truth=gt,
+    )
     render = RenderOutput(np.full((H, W, 3), 90 / 255.0), depth, np.eye(3)[labels], np.ones((H, W)))
     m = view_metrics(render, frame)
     panel = view_panel("v", render, frame, m)

@@ -225,3 +225,20 @@ def test_masked_ssim_equals_the_full_map_averaged_over_the_mask() -> None:
         centres = mask[5:-5, 5:-5]
         assert n == centres.sum() and s == pytest.approx(full[centres].mean(), rel=1e-12)
     assert masked_ssim(x, y, np.pad(np.ones((50, 3), bool), ((0, 0), (0, 67)))) == (None, 0)  # border only
+
+
+def test_reference_foreground_miou_protocol() -> None:
+    H, W = 10, 10
+    gt = np.full((H, W), BG, dtype=np.int64)
+    gt[5:] = FRUIT
+    gt[5:, 8:] = LEAF
+    pred = gt.copy()
+    pred[0, :] = FRUIT  # background scored as fruit: invisible to this protocol
+    pred[9, 0] = BG  # a fruit pixel rendered as background: counts against fruit
+    depth = np.full((H, W), 0.5, np.float32)
+    cfg = ViewMetricsConfig(miou_protocol="reference_foreground")
+    m = view_metrics_arrays(
+        np.zeros((H, W, 3)), depth, _one_hot(pred), np.zeros((H, W, 3), np.uint8), depth, gt, config=cfg
+    )
+    assert m.iou[BG] is None and m.iou[LEAF] == 1.0 and m.iou[FRUIT] == pytest.approx(39 / 40)
+    assert m.miou == pytest.approx((1.0 + 39 / 40) / 2) and m.confusion.sum() == 50
