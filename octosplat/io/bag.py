@@ -253,6 +253,7 @@ class _Source:
         self.salvage_files: list[Path] = []
         self.report = SalvageReport()
         self.topics: dict[str, str] = {}
+        self.read_errors = 0
         try:
             with Reader(path) as reader:
                 self.topics = {c.topic: c.msgtype for c in reader.connections}
@@ -286,10 +287,14 @@ class _Source:
             return
         from rosbags.rosbag2 import Reader
 
-        with Reader(self.path) as reader:
-            conns = [c for c in reader.connections if c.topic in wanted]
-            for c, t, raw in reader.messages(connections=conns):
-                yield c.topic, c.msgtype, t, raw
+        try:
+            with Reader(self.path) as reader:
+                conns = [c for c in reader.connections if c.topic in wanted]
+                for c, t, raw in reader.messages(connections=conns):
+                    yield c.topic, c.msgtype, t, raw
+        except Exception as e:  # noqa: BLE001 - a damaged storage file ends the pass, not the run
+            self.read_errors += 1
+            log.warning("reading %s stopped early: %s: %s", self.path, type(e).__name__, e)
 
 
 def inspect_bag(path: str | Path) -> dict[str, str]:
@@ -526,6 +531,7 @@ class BagFrameSource:
 
     def __iter__(self) -> Iterator[Frame]:
         self.stats = st = ReplayStats(salvaged=self._source.salvaged)
+        self._source.read_errors = 0
         roles = self._roles()
         if "color" not in roles.values():
             st.skipped["no colour topic"] += 1
@@ -550,6 +556,8 @@ class BagFrameSource:
                     yield frame
         if nxt < len(plans):
             st.skipped["incomplete at end of bag"] += len(plans) - nxt
+        if self._source.read_errors:
+            st.skipped["bag read error"] += self._source.read_errors
         st.unread_bytes = self._source.report.unread_bytes if self._source.salvaged else 0
         log.info("replayed %d frames from %s; skipped %s", st.frames, self.path, dict(st.skipped) or "none")
 

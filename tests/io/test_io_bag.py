@@ -206,6 +206,18 @@ def test_compressed_bag_round_trips_and_salvages(tmp_path: Path) -> None:
         _assert_same_frame(a, b)
 
 
+def test_damaged_closed_bag_ends_the_replay_without_raising(tmp_path: Path) -> None:
+    bag = _record(tmp_path / "z", _frames(4), compress=True)
+    mcap = next(bag.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    for i in range(len(data) // 2, len(data) // 2 + 64):
+        data[i] ^= 0x5A  # damage the middle of the compressed chunks
+    mcap.write_bytes(bytes(data))
+    src = BagFrameSource(bag)
+    out = list(src)  # must not raise
+    assert len(out) < 4 and src.stats.skipped["bag read error"] >= 1
+
+
 def _writer(path: Path, storage: StoragePlugin = StoragePlugin.MCAP) -> Writer:
     w = Writer(path, version=9, storage_plugin=storage)
     w.open()
