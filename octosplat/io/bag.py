@@ -345,24 +345,36 @@ _EXPECTED = {
 }
 
 
-class _Stream:
-    """Header stamps (sorted) and message ordinals of one image topic."""
+class _Series:
+    """Values keyed by header stamp (ns), sorted once, looked up by nearest stamp."""
 
     def __init__(self) -> None:
-        self.items: list[tuple[int, int]] = []
+        self.items: list[tuple[int, Any]] = []
+        self.stamps = np.zeros(0, dtype=np.int64)
 
-    def finish(self) -> None:
-        self.items.sort()
+    def add(self, stamp: int, value: Any) -> None:
+        self.items.append((stamp, value))
+
+    def finish(self) -> _Series:
+        self.items.sort(key=lambda x: x[0])
         self.stamps = np.array([s for s, _ in self.items], dtype=np.int64)
+        return self
 
-    def nearest(self, stamp: int, tol: int) -> int | None:
+    def __bool__(self) -> bool:
+        return bool(self.items)
+
+    def nearest(self, stamp: int, tol: int | None) -> Any:
+        """The value whose stamp is nearest to ``stamp``, if within ``tol`` ns (None: any)."""
         if not self.items:
             return None
         i = int(np.searchsorted(self.stamps, stamp))
         best = min(
-            (j for j in (i - 1, i) if 0 <= j < len(self.items)), key=lambda j: abs(self.stamps[j] - stamp)
+            (j for j in (i - 1, i) if 0 <= j < len(self.items)),
+            key=lambda j: abs(int(self.stamps[j]) - stamp),
         )
-        return self.items[best][1] if abs(int(self.stamps[best]) - stamp) <= tol else None
+        if tol is not None and abs(int(self.stamps[best]) - stamp) > tol:
+            return None
+        return self.items[best][1]
 
 
 class BagFrameSource:
@@ -419,9 +431,8 @@ class BagFrameSource:
 
     def _scan(self, roles: dict[str, str]):
         ts = typestore()
-        streams: dict[str, _Stream] = defaultdict(_Stream)
-        infos: list[tuple[int, CameraIntrinsics]] = []
-        poses: list[tuple[int, np.ndarray]] = []
+        streams: dict[str, _Series] = defaultdict(_Series)
+        infos, poses = _Series(), _Series()
         tree = TfTree(tolerance=self.tol / 1e9, max_gap=self.tf_max_gap)
         st = self.stats
         for ordinal, (topic, msgtype, _t, raw) in enumerate(self._source.messages(set(roles))):
@@ -432,16 +443,16 @@ class BagFrameSource:
                 continue
             try:
                 if role in _IMAGE_ROLES:
-                    streams[role].items.append((peek_header_stamp(raw), ordinal))
+                    streams[role].add(peek_header_stamp(raw), ordinal)
                 elif role == "camera_info":
                     msg = ts.deserialize_cdr(raw, msgtype)
-                    infos.append((stamp_ns(msg.header), decode_camera_info(msg)))
+                    infos.add(stamp_ns(msg.header), decode_camera_info(msg))
                 elif role == "pose":
                     msg = ts.deserialize_cdr(raw, msgtype)
                     if msg.header.frame_id.lstrip("/") not in ("", self.topics.world_frame):
                         st.skipped[f"pose in frame {msg.header.frame_id!r}"] += 1
                         continue
-                    poses.append((stamp_ns(msg.header), decode_pose(msg.pose)))
+                    poses.add(stamp_ns(msg.header), decode_pose(msg.pose))
                 else:
                     msg = ts.deserialize_cdr(raw, msgtype)
                     for tr in msg.transforms:
@@ -455,25 +466,13 @@ class BagFrameSource:
             except Exception as e:  # noqa: BLE001 - any decoding failure of bad data is counted
                 st.skipped[f"corrupt {topic}"] += 1
                 log.debug("skipping message %d on %s: %s", ordinal, topic, e)
-        for s in streams.values():
-            s.finish()
-        infos.sort(key=lambda x: x[0])
-        poses.sort(key=lambda x: x[0])
-        return streams, infos, poses, tree
-
-    def _nearest(self, items: list[tuple[int, Any]], stamp: int, tol: int | None) -> Any:
-        if not items:
-            return None
-        stamps = [s for s, _ in items]
-        i = int(np.searchsorted(stamps, stamp))
-        best = min((j for j in (i - 1, i) if 0 <= j < len(items)), key=lambda j: abs(stamps[j] - stamp))
-        if tol is not None and abs(stamps[best] - stamp) > tol:
-            return None
-        return items[best][1]
+        for series in streams.values():
+            series.finish()
+        return streams, infos.finish(), poses.finish(), tree
 
     def _pose(self, stamp: int, source: str, poses, tree: TfTree) -> np.ndarray | None:
         if source == "pose":
-            return self._nearest(poses, stamp, self.tol)
+            return poses.nearest(stamp, self.tol)
         T = tree.lookup(self.topics.world_frame, self.topics.camera_frame, stamp)
         if T is not None and not self.camera_frame_is_optical:
             fix = np.eye(4)
@@ -512,9 +511,9 @@ class BagFrameSource:
             }
             if len(gt) == 3 and all(v is not None for v in gt.values()):
                 parts.update(gt)
-            K = self._nearest(infos, stamp, self.tol)
+            K = infos.nearest(stamp, self.tol)
             if K is None and infos:
-                K = self._nearest(infos, stamp, None)
+                K = infos.nearest(stamp, None)
                 st.notes["camera_info nearest"] += 1
             K = K or self.intrinsics
             if K is None:

@@ -48,6 +48,7 @@ class TfTree:
         self._static: dict[tuple[str, str], np.ndarray] = {}
         self._dynamic: dict[tuple[str, str], list[tuple[int, np.ndarray]]] = defaultdict(list)
         self._sorted = True
+        self._stamps: dict[tuple[str, str], list[int]] = {}
         self._adjacent: dict[str, set[str]] = defaultdict(set)
 
     def add(
@@ -71,8 +72,9 @@ class TfTree:
 
     def _sort(self) -> None:
         if not self._sorted:
-            for samples in self._dynamic.values():
+            for key, samples in self._dynamic.items():
                 samples.sort(key=lambda s: s[0])
+                self._stamps[key] = [s for s, _ in samples]
             self._sorted = True
 
     def _path(self, source: str, target: str) -> list[str] | None:
@@ -97,7 +99,7 @@ class TfTree:
         samples = self._dynamic.get((parent, child))
         if not samples:
             return None
-        stamps = [s for s, _ in samples]
+        stamps = self._stamps[(parent, child)]
         i = bisect.bisect_left(stamps, stamp)
         if i < len(stamps) and stamps[i] == stamp:
             return samples[i][1]
