@@ -92,23 +92,35 @@ class ArmModel:
         self._chain32 = chain32.to(dtype=torch.float32)
         names = [chain.idx_to_frame[i] for i in range(len(chain.idx_to_frame))]
         child = [j.child for j in actuated]
-        # Frames used by the self-collision rule, named by the joint that moves them.
-        self._frame = {
+        # Chain frames used here and by the table, named by the joint that moves them.
+        self.frame_index: dict[str, int] = {
             "shoulder": names.index(child[1]),
             "elbow": names.index(child[2]),
             "wrist": names.index(child[4]),
             "flange": names.index(cfg.flange_link),
             "link1": names.index(child[0]),
+            "joint6": names.index(child[5]),
         }
         self.T_flange_cam = pose_matrix(cfg.hand_eye_xyz, cfg.hand_eye_rpy)
-        axis = self.T_flange_cam[:3, 2]
-        if abs(axis[2] - 1.0) > 1e-6:
+        self.T_base_arm = pose_matrix(cfg.mount_xyz, cfg.mount_rpy)
+        self.axis6 = np.asarray(actuated[5].axis)
+        """[3] unit joint-6 axis in its child link's frame."""
+        zero = self.frame_poses(np.zeros(NUM_JOINTS))[:, 0]
+        self.T_joint6_cam = (
+            np.linalg.inv(zero[self.frame_index["joint6"]])
+            @ zero[self.frame_index["flange"]]
+            @ self.T_flange_cam
+        )
+        """[4, 4] camera pose in the frame joint 6 turns (its child link at joint 6 = 0)."""
+        t = self.T_joint6_cam[:3, 3]
+        self.camera_axis_offset = float(np.linalg.norm(t - (t @ self.axis6) * self.axis6))
+        """Distance (m) of the camera centre from the joint-6 axis."""
+        if float(self.T_joint6_cam[:3, 2] @ self.axis6) < 1.0 - 1e-6:
             raise ValidationError(
                 "robot.hand_eye_rpy",
                 list(cfg.hand_eye_rpy),
-                "a rotation keeping the optical axis on the flange z axis (joint 6): roll = pitch = 0",
+                "a rotation keeping the optical axis on the joint 6 axis (for the Lite 6: roll = pitch = 0)",
             )
-        self.T_base_arm = pose_matrix(cfg.mount_xyz, cfg.mount_rpy)
 
     # -- forward kinematics ----------------------------------------------------------------
     def _check_joints(self, q: np.ndarray) -> np.ndarray:
@@ -140,7 +152,7 @@ class ArmModel:
 
     def flange_pose(self, q: np.ndarray) -> np.ndarray:
         """[N, 4, 4] float64 ``T_arm_flange`` of joint angles ``q`` [N, 6] (radians)."""
-        return self.frame_poses(q)[self._frame["flange"]]
+        return self.frame_poses(q)[self.frame_index["flange"]]
 
     def camera_pose(self, q: np.ndarray) -> np.ndarray:
         """[N, 4, 4] float64 ``T_arm_cam`` (OpenCV camera axes) of joint angles ``q`` [N, 6]."""
@@ -151,6 +163,41 @@ class ArmModel:
         T_world_base = check_rigid(T_world_base, "T_world_base")
         return (T_world_base @ self.T_base_arm) @ self.camera_pose(q)
 
+    def roll_pose(self, T_joint6: np.ndarray, q6: np.ndarray) -> np.ndarray:
+        """[N, 4, 4] camera poses ``T_joint6 @ Rot(axis6, q6) @ T_joint6_cam``.
+
+        Args:
+            T_joint6: [N, 4, 4] pose of joint 6's child link at joint 6 = 0 (from :meth:`frame_poses`).
+            q6: [N] joint-6 angles, radians.
+        """
+        a = self.axis6
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        q6 = np.asarray(q6, dtype=np.float64).reshape(-1)
+        R = np.eye(3) + np.sin(q6)[:, None, None] * K + (1.0 - np.cos(q6))[:, None, None] * (K @ K)
+        rot = np.tile(np.eye(4), (len(q6), 1, 1))
+        rot[:, :3, :3] = R
+        return np.asarray(T_joint6, dtype=np.float64) @ rot @ self.T_joint6_cam
+
+    def roll_to_match(self, T_joint6: np.ndarray, x_axis: np.ndarray) -> np.ndarray:
+        """[N] joint-6 angles (radians, unwrapped) turning the camera x axis onto ``x_axis`` [N, 3]
+        (world or arm frame like ``T_joint6``) as closely as the roll allows."""
+        a = self.axis6
+        want = np.einsum("nji,nj->ni", np.asarray(T_joint6)[:, :3, :3], x_axis)  # in the joint-6 frame
+        have = self.T_joint6_cam[:3, 0]
+        want_p = want - np.outer(want @ a, a)
+        have_p = have - (have @ a) * a
+        cross = np.cross(np.broadcast_to(have_p, want_p.shape), want_p) @ a
+        return np.arctan2(cross, want_p @ have_p)
+
+    def axis_point(self, T_cam: np.ndarray) -> np.ndarray:
+        """[N, 3] point of the joint-6 axis nearest to the camera centre, for camera poses [N, 4, 4]
+        (the same for every joint-6 angle: what the FK table stores as the camera's position)."""
+        M = self.T_joint6_cam
+        along = float(M[:3, 3] @ self.axis6) * self.axis6
+        offset_cam = M[:3, :3].T @ (along - M[:3, 3])
+        T_cam = np.asarray(T_cam, dtype=np.float64)
+        return T_cam[:, :3, 3] + T_cam[:, :3, :3] @ offset_cam
+
     def joint1_motion(self, q1: np.ndarray) -> np.ndarray:
         """[N, 4, 4] rigid motion ``A`` with ``FK(q1, rest) = A(q1) @ FK(0, rest)`` for any ``rest``.
 
@@ -160,7 +207,7 @@ class ArmModel:
         q1 = np.asarray(q1, dtype=np.float64).reshape(-1)
         q = np.zeros((len(q1) + 1, NUM_JOINTS))
         q[1:, 0] = q1
-        T1 = self.frame_poses(q)[self._frame["link1"]]
+        T1 = self.frame_poses(q)[self.frame_index["link1"]]
         return T1[1:] @ np.linalg.inv(T1[0])
 
     # -- limits and self-collision ------------------------------------------------------------
@@ -179,9 +226,9 @@ class ArmModel:
             [N, 5, 3] positions of :data:`COLLISION_POINTS`: elbow (joint 3), forearm middle,
             wrist (joint 5), flange and camera centre, in the frame of ``frames``.
         """
-        elbow = frames[self._frame["elbow"], :, :3, 3]
-        wrist = frames[self._frame["wrist"], :, :3, 3]
-        F = frames[self._frame["flange"]]
+        elbow = frames[self.frame_index["elbow"], :, :3, 3]
+        wrist = frames[self.frame_index["wrist"], :, :3, 3]
+        F = frames[self.frame_index["flange"]]
         cam = F[:, :3, 3] + F[:, :3, :3] @ self.T_flange_cam[:3, 3].astype(F.dtype)
         return np.stack([elbow, 0.5 * (elbow + wrist), wrist, F[:, :3, 3], cam], axis=1)
 
@@ -204,7 +251,7 @@ class ArmModel:
             tip[:, :, 2] < cfg.column_height
         )
         ok &= ~np.any(in_column, axis=1)
-        shoulder = frames[self._frame["shoulder"], :, :3, 3].astype(np.float64)
+        shoulder = frames[self.frame_index["shoulder"], :, :3, 3].astype(np.float64)
         elbow = pts[:, 0]
         for k in (3, 4):
             ok &= _segment_distance(pts[:, k], shoulder, elbow) >= cfg.link_clearance

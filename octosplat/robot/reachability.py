@@ -39,7 +39,8 @@ class Projection:
 
     Attributes:
         joints: [N, 6] float64 joint configuration in radians, within the URDF limits.
-        T_arm_cam: [N, 4, 4] float64 camera pose ``FK(joints) @ T_flange_cam`` (OpenCV axes).
+        T_arm_cam: [N, 4, 4] float64 camera pose ``FK(joints) @ T_flange_cam`` (OpenCV axes),
+            computed from one FK at joint 6 = 0 and the exact joint-6 rotation.
         position_error: [N] metres between the candidate's camera centre and the projected one.
         angle_error: [N] radians between the two optical axes.
         table_index: [N] int64 row of the FK table the pose came from.
@@ -102,8 +103,8 @@ class ReachabilityTable:
     Attributes:
         model: the arm.
         grids: joint 1-5 grid values, radians.
-        rest_position: [R, 3] float32 camera centre on the optical axis at joint 1 = 0 (arm
-            base frame, metres).
+        rest_position: [R, 3] float32 point of the joint-6 axis nearest the camera centre (the
+            centre itself for a camera on the axis), at joint 1 = 0 (arm base frame, metres).
         rest_direction: [R, 3] float32 unit optical axis at joint 1 = 0.
         valid: [n1, R] bool, the pose of (joint 1 value, joint 2-5 configuration) passes the
             self-collision rule.
@@ -128,7 +129,7 @@ class ReachabilityTable:
         self.valid = valid
         self.motion = motion
         self.key = key
-        self.shoulder = model.frame_poses(np.zeros(NUM_JOINTS))[model._frame["shoulder"], 0, :3, 3]
+        self.shoulder = model.frame_poses(np.zeros(NUM_JOINTS))[model.frame_index["shoulder"], 0, :3, 3]
         w = model.config.direction_weight
         features = np.hstack([rest_position, w * rest_direction]).astype(np.float64)
         # One KD-tree per distinct validity mask (a single one for an arm symmetric about joint 1).
@@ -155,7 +156,7 @@ class ReachabilityTable:
     def _search_bound(self) -> float:
         """Feature distance within which every pose meeting both tolerances lies."""
         cfg = self.model.config
-        lateral = float(np.linalg.norm(self.model.T_flange_cam[:2, 3]))
+        lateral = self.model.camera_axis_offset
         chord = 2.0 * np.sin(0.5 * np.deg2rad(cfg.max_angle_error_deg))
         return (
             1.01 * float(np.hypot(cfg.max_position_error + 2.0 * lateral, cfg.direction_weight * chord))
@@ -164,7 +165,7 @@ class ReachabilityTable:
 
     def _search_position_bound(self) -> float:
         """Distance of the table's axis point within which every pose meeting the position tolerance lies."""
-        lateral = float(np.linalg.norm(self.model.T_flange_cam[:2, 3]))
+        lateral = self.model.camera_axis_offset
         return 1.01 * (self.model.config.max_position_error + 2.0 * lateral) + 1e-9
 
     def _cell_grid(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -218,14 +219,13 @@ class ReachabilityTable:
         rest = np.stack(np.meshgrid(*grids[1:], indexing="ij"), axis=-1).reshape(-1, 4)
         q = np.zeros((len(rest), NUM_JOINTS))
         q[:, 1:5] = rest
-        t_z = float(model.T_flange_cam[2, 3])
         valid0, pos, dirs = [], [], []
         for s in range(0, len(q), _CHUNK):
             frames = model.frame_poses(q[s : s + _CHUNK], precise=False)
-            F = frames[model._frame["flange"]]
+            cam = frames[model.frame_index["flange"]] @ model.T_flange_cam.astype(np.float32)
             valid0.append(model.self_collision_free(frames))
-            pos.append(F[:, :3, 3] + t_z * F[:, :3, 2])
-            dirs.append(F[:, :3, 2])
+            pos.append(model.axis_point(cam).astype(np.float32))
+            dirs.append(cam[:, :3, 2])
         valid0 = np.concatenate(valid0)
         motion = model.joint1_motion(grids[0])
         symmetric = np.allclose(motion[:, :3, 3], 0.0, atol=_ROTATION_TOL) and np.allclose(
@@ -331,7 +331,7 @@ class ReachabilityTable:
         return q
 
     def poses(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Stored camera centre [K, 3] and optical axis [K, 3] (arm base frame) of table ``rows``."""
+        """Stored camera axis point [K, 3] and optical axis [K, 3] (arm base frame) of table ``rows``."""
         rows = np.asarray(rows, dtype=np.int64)
         n_rest = self.rest_position.shape[0]
         i1, r = rows // n_rest, rows % n_rest
@@ -366,22 +366,12 @@ class ReachabilityTable:
             rows[near, i1, :kk] = np.where(hit, i1 * n_rest + local[np.minimum(j, len(local) - 1)], -1)
         return dists.reshape(n, n1 * k), rows.reshape(n, n1 * k)
 
-    def _axis_points(self, T_arm_cam: np.ndarray) -> np.ndarray:
-        """[N, 3] point on each candidate's optical axis that the table's positions describe."""
-        T_fc = self.model.T_flange_cam
-        lateral = -np.array([T_fc[0, 3], T_fc[1, 3], 0.0])  # axis point relative to the camera, flange axes
-        offset_cam = T_fc[:3, :3].T @ lateral
-        return T_arm_cam[:, :3, 3] + T_arm_cam[:, :3, :3] @ offset_cam
-
-    def _joint6(self, T_arm_flange0: np.ndarray, T_arm_cam: np.ndarray, current6: float) -> np.ndarray:
-        """[N] joint 6 angles rolling the camera's x axis onto the candidates' (image kept as sampled)."""
-        T_fc = self.model.T_flange_cam
-        gamma = np.arctan2(T_fc[1, 0], T_fc[0, 0])
-        a = np.einsum("nji,nj->ni", T_arm_flange0[:, :3, :3], T_arm_cam[:, :3, 0])
-        q6 = np.arctan2(a[:, 1], a[:, 0]) - gamma
+    def _joint6(self, T_joint6: np.ndarray, T_arm_cam: np.ndarray, current6: float) -> np.ndarray:
+        """[N] joint-6 angles rolling the camera's x axis onto the candidates' (the image stays as
+        sampled), the turn within the limits closest to the current joint 6."""
+        q6 = self.model.roll_to_match(T_joint6, T_arm_cam[:, :3, 0])
         lo, hi = self.model.lower[5], self.model.upper[5]
-        # Of the 2*pi-equivalent angles within the limits, the one closest to the current joint 6;
-        # where the limits admit none, the nearest limit (the image is then rolled).
+        # Where the limits admit no equivalent turn, the nearest limit (the image is then rolled).
         turns = q6[:, None] + 2 * np.pi * np.arange(-3, 4)[None]
         inside = (turns >= lo) & (turns <= hi)
         cost = np.where(inside, np.abs(turns - current6), np.inf)
@@ -406,7 +396,7 @@ class ReachabilityTable:
         n = len(T_arm_cam)
         cfg = self.model.config
         w = cfg.direction_weight
-        query = np.hstack([self._axis_points(T_arm_cam), w * T_arm_cam[:, :3, 2]])
+        query = np.hstack([self.model.axis_point(T_arm_cam), w * T_arm_cam[:, :3, 2]])
         dist, rows = self._nearest(query, cfg.neighbours)
         found = np.isfinite(dist).any(axis=1) if n else np.zeros(0, bool)
         cost = dist.copy()
@@ -420,9 +410,12 @@ class ReachabilityTable:
         chosen = np.where(found, rows[np.arange(n), best] if n else best, 0)
         q = self.joints(chosen)
         current6 = float(current[5]) if current is not None else 0.0
-        q[:, 5] = self._joint6(self.model.flange_pose(q), T_arm_cam, current6) if n else 0.0
+        T6 = self.model.frame_poses(q)[self.model.frame_index["joint6"]] if n else np.zeros((0, 4, 4))
+        q[:, 5] = self._joint6(T6, T_arm_cam, current6) if n else 0.0
         q[~found] = 0.0
-        T = self.model.camera_pose(q) if n else np.zeros((0, 4, 4))
+        T = self.model.roll_pose(T6, q[:, 5])
+        if (~found).any():
+            T[~found] = self.model.camera_pose(q[~found])
         pos_err = np.linalg.norm(T[:, :3, 3] - T_arm_cam[:, :3, 3], axis=1)
         cos = np.clip(np.einsum("ni,ni->n", T[:, :3, 2], T_arm_cam[:, :3, 2]), -1.0, 1.0)
         ang_err = np.arccos(cos)

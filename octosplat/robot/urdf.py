@@ -33,6 +33,7 @@ class JointSpec:
         child: child link name.
         lower: lower limit (radians or metres; -inf for continuous joints).
         upper: upper limit (+inf for continuous joints).
+        axis: unit joint axis in the child link's frame (x for fixed joints).
     """
 
     name: str
@@ -41,6 +42,7 @@ class JointSpec:
     child: str
     lower: float
     upper: float
+    axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,7 @@ def _joint(path: Path, el: ET.Element, links: set[str]) -> JointSpec:
     _floats(path, f"{tag}/origin@xyz", None if origin is None else origin.get("xyz"), 3, "0 0 0")
     _floats(path, f"{tag}/origin@rpy", None if origin is None else origin.get("rpy"), 3, "0 0 0")
     lower, upper = -np.inf, np.inf
+    axis = np.array([1.0, 0.0, 0.0])
     if jtype in ACTUATED:
         axis_el = el.find("axis")
         axis = _floats(path, f"{tag}/axis@xyz", None if axis_el is None else axis_el.get("xyz"), 3, "1 0 0")
@@ -109,7 +112,8 @@ def _joint(path: Path, el: ET.Element, links: set[str]) -> JointSpec:
         if not lo < hi:
             raise RobotModelError(f"{path}: {tag}/limit", f"lower {lo} >= upper {hi}", "lower < upper")
         lower, upper = float(lo), float(hi)
-    return JointSpec(name, jtype, ends["parent"], ends["child"], lower, upper)
+    unit = tuple(float(a) for a in axis / np.linalg.norm(axis))
+    return JointSpec(name, jtype, ends["parent"], ends["child"], lower, upper, unit)
 
 
 def read_urdf(path: str | Path, base_link: str, flange_link: str) -> UrdfChain:

@@ -48,9 +48,10 @@ def test_projected_poses_are_within_limits_and_match_fk_and_the_table(arm, table
     pos, axis = table.poses(pr.table_index)
     q_stored = table.joints(pr.table_index)
     np.testing.assert_allclose(q_stored[:, :5], pr.joints[:, :5])
-    F = arm.flange_pose(q_stored)
-    np.testing.assert_allclose(pos, F[:, :3, 3], atol=1e-5)
-    np.testing.assert_allclose(axis, F[:, :3, 2], atol=1e-5)
+    cam = arm.camera_pose(q_stored)
+    np.testing.assert_allclose(pos, arm.axis_point(cam), atol=1e-5)
+    np.testing.assert_allclose(pos, cam[:, :3, 3], atol=1e-5)  # this camera sits on the joint-6 axis
+    np.testing.assert_allclose(axis, cam[:, :3, 2], atol=1e-5)
     np.testing.assert_allclose(pr.T_arm_cam[:, :3, 2], axis, atol=1e-5)  # joint 6 keeps the axis
     assert arm.self_collision_free(arm.frame_poses(pr.joints)).all()
 
