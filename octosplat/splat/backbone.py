@@ -342,6 +342,8 @@ class GaussianBackbone(SplatBackbone):
                     sums[k] = sums.get(k, 0.0) + v
             pruned += self._maybe_prune(self._view_iteration)
             self._view_iteration += 1
+            if self.config.debug:
+                self.check_finite()
         self.stats.iterations += done
         self.stats.skipped_steps += skipped
         out = {k: v / done for k, v in sums.items()} if done else {}
@@ -414,13 +416,15 @@ class GaussianBackbone(SplatBackbone):
             return None
         self.store.step()
         self.store.zero_grad()
-        if self.config.debug:
-            bad = self.store.nonfinite_fields()
-            if bad:
-                raise FloatingPointError(f"{self.name}: non-finite values in {bad} after a mapping step")
         values = {f"loss/{k}": v for k, v in values.items()}
         values["loss"] = float(loss.detach())
         return values
+
+    def check_finite(self) -> None:
+        """Raise FloatingPointError naming every field that holds NaN or inf."""
+        bad = self.store.nonfinite_fields()
+        if bad:
+            raise FloatingPointError(f"{self.name}: non-finite values in {bad} after a mapping step")
 
     def _maybe_prune(self, iteration: int) -> int:
         p = self.config.pruning
