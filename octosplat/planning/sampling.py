@@ -26,9 +26,9 @@ log = logging.getLogger(__name__)
 class SamplerConfig(PluginConfig):
     """Viewpoint sampling, filtering and selection (the ``sampler:`` section); Table II defaults.
 
-    Row-prior frame: the mobile base frame of the current waypoint (x along the row, z up,
-    z = 0 on the ground); the crop row's centre line runs parallel to x at ``row_spacing / 2``
-    to the ``row_side``.
+    Row prior: the base drives along the row in the aisle's middle, so in the mobile-base frame
+    of a waypoint (x along the row, y left, z up, ``robot.base_height`` above the ground) the
+    row's centre line runs parallel to x at ``row_spacing / 2`` to the ``row_side``.
     """
 
     radius: float = Field(0.4, gt=0, description="Radius r of the viewpoint sphere around a target, metres.")
@@ -54,13 +54,18 @@ class SamplerConfig(PluginConfig):
         description="Frontier centroids sampled around, the nearest to the arm within its reach first.",
     )
     bootstrap: bool = Field(True, description="Add the row-prior (bootstrap) exploration viewpoints.")
-    row_spacing: float = Field(1.0, gt=0, description="Distance between crop-row centre lines, metres.")
+    row_spacing: float = Field(
+        1.5,
+        gt=0,
+        description="Distance between crop-row centre lines, metres; the mapped row's centre line is half "
+        "of it from the base (the simulated scenes' waypoints: 0.75 m).",
+    )
     plant_height: float = Field(0.9, gt=0, description="Average plant height above the ground, metres.")
     row_side: Literal["left", "right"] = Field(
         "left", description="Side of the base (its +y is left) the mapped row is on."
     )
     bootstrap_distance: float = Field(
-        0.4, gt=0, description="Distance of the bootstrap plane from the row's centre plane, metres."
+        0.45, gt=0, description="Distance of the bootstrap plane from the row's centre plane, metres."
     )
     bootstrap_span: float = Field(
         0.8, ge=0, description="Length of the bootstrap grid along the row, metres."
@@ -181,10 +186,13 @@ def exploration_viewpoints(frontiers: list[Target], config: SamplerConfig) -> li
     return out
 
 
-def bootstrap_viewpoints(T_world_base: np.ndarray, config: SamplerConfig) -> list[Viewpoint]:
+def bootstrap_viewpoints(
+    T_world_base: np.ndarray, config: SamplerConfig, base_height: float = 0.0
+) -> list[Viewpoint]:
     """Row-prior viewpoints: a grid on the plane parallel to the row at ``bootstrap_distance``
-    from its centre plane, from ``bootstrap_min_height`` to ``plant_height``, each looking
-    perpendicularly at the row with the image upright."""
+    from its centre plane, from ``bootstrap_min_height`` to ``plant_height`` above the ground
+    (``base_height`` metres below the base frame's origin), each looking perpendicularly at the
+    row with the image upright."""
     side = 1.0 if config.row_side == "left" else -1.0
     half = 0.5 * config.bootstrap_span
     xs = np.linspace(-half, half, config.bootstrap_columns) if config.bootstrap_columns > 1 else np.zeros(1)
@@ -192,6 +200,7 @@ def bootstrap_viewpoints(T_world_base: np.ndarray, config: SamplerConfig) -> lis
         zs = np.linspace(config.bootstrap_min_height, config.plant_height, config.bootstrap_rows)
     else:
         zs = np.array([0.5 * (config.bootstrap_min_height + config.plant_height)])
+    zs = zs - base_height
     y_row = side * 0.5 * config.row_spacing
     y_cam = y_row - side * config.bootstrap_distance
     T = np.asarray(T_world_base, dtype=np.float64)

@@ -200,7 +200,7 @@ def plan_step(
     frontiers = frontier_targets(occupancy.frontiers(), config, workspace)
     sampled = exploitation_viewpoints(targets, config, workspace) + exploration_viewpoints(frontiers, config)
     if config.bootstrap:
-        sampled += bootstrap_viewpoints(T_world_base, config)
+        sampled += bootstrap_viewpoints(T_world_base, config, cfg_robot.base_height)
     counts["sampled"] = len(sampled)
     lap("sampling")
 

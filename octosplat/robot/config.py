@@ -40,6 +40,12 @@ class RobotConfig(PluginConfig):
         description="Camera orientation in the flange frame, roll-pitch-yaw radians (URDF convention); "
         "it must keep the optical axis along the flange z axis.",
     )
+    base_height: float = Field(
+        0.35,
+        ge=0,
+        description="Height of the mobile-base frame's origin above the ground, metres (the simulated "
+        "scenes put it at the arm mount, 0.35 m up).",
+    )
     mount_xyz: Vector3 = Field(
         (0.0, 0.0, 0.0), description="Arm base (link_base) origin in the mobile-base frame, metres."
     )

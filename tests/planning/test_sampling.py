@@ -63,16 +63,21 @@ def test_frontiers_nearest_first_capped_and_cleaned():
 
 @pytest.mark.parametrize("side", ["left", "right"])
 def test_bootstrap_plane_is_parallel_to_the_row_and_faces_it(side):
-    cfg = SamplerConfig(row_side=side, row_spacing=1.2, plant_height=1.0, bootstrap_distance=0.45)
-    T_base = pose_matrix([2.0, 1.0, 0.0], [0, 0, np.pi / 2])  # base x along world y
-    vps = bootstrap_viewpoints(T_base, cfg)
+    cfg = SamplerConfig(
+        row_side=side, row_spacing=1.2, plant_height=1.0, bootstrap_distance=0.45, bootstrap_min_height=0.25
+    )
+    T_base = pose_matrix([2.0, 1.0, 0.3], [0, 0, np.pi / 2])  # base x along world y, 0.3 m up
+    vps = bootstrap_viewpoints(T_base, cfg, base_height=0.3)
     assert len(vps) == cfg.bootstrap_columns * cfg.bootstrap_rows
     s = 1.0 if side == "left" else -1.0
     local = np.array(
         [np.linalg.inv(T_base)[:3, :3] @ vp.position + np.linalg.inv(T_base)[:3, 3] for vp in vps]
     )
     np.testing.assert_allclose(local[:, 1], s * (0.6 - 0.45), atol=1e-12)  # one plane, parallel to the row
-    np.testing.assert_allclose(sorted(set(np.round(local[:, 2], 9))), np.linspace(0.25, 1.0, 4), atol=1e-9)
+    np.testing.assert_allclose(
+        sorted(set(np.round(local[:, 2], 9))), np.linspace(0.25, 1.0, 4) - 0.3, atol=1e-9
+    )
+    np.testing.assert_allclose(sorted({round(vp.position[2], 9) for vp in vps}), np.linspace(0.25, 1.0, 4))
     np.testing.assert_allclose(sorted(set(np.round(local[:, 0], 9))), np.linspace(-0.4, 0.4, 5), atol=1e-9)
     toward_row = T_base[:3, :3] @ np.array([0.0, s, 0.0])
     for vp in vps:
