@@ -109,6 +109,54 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     return status
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run the active-mapping mission (or resume one) and write the run folder."""
+    from octosplat.config import load_config
+    from octosplat.pipeline.run import run
+
+    if args.resume:
+        if args.config:
+            print("error: give either CONFIG or --resume DIR, not both", file=sys.stderr)
+            return 2
+        metrics = run(out_dir=args.resume, resume=True, record=args.record, progress=args.progress)
+        out = args.resume
+    else:
+        if not args.config:
+            print("error: CONFIG is required (or --resume DIR)", file=sys.stderr)
+            return 2
+        cfg = load_config(args.config, args.set)
+        out = args.out or cfg.output.dir
+        metrics = run(cfg, out, record=args.record, progress=args.progress)
+    _print_metrics(metrics, out)
+    return 0
+
+
+def _print_metrics(metrics: dict, out: str) -> None:
+    keys = (
+        "f1",
+        "precision",
+        "recall",
+        "chamfer_m",
+        "psnr",
+        "miou",
+        "count_accuracy",
+        "volume_accuracy",
+        "num_gaussians",
+        "viewpoints",
+    )
+    parts = [
+        f"{k} {metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k} {metrics.get(k)}"
+        for k in keys
+        if k in metrics
+    ]
+    print(f"run folder: {out}")
+    if parts:
+        print("  " + ", ".join(parts))
+    spv = metrics.get("seconds_per_viewpoint", {}).get("total")
+    if spv is not None:
+        print(f"  {spv:.2f} s per viewpoint, peak memory {metrics.get('peak_memory_mb')} MB")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, including sub-commands added by plugins."""
     parser = argparse.ArgumentParser(
@@ -135,6 +183,20 @@ def build_parser() -> argparse.ArgumentParser:
     sch = csub.add_parser("schema", help="Print the JSON Schema of pipeline configs.")
     sch.add_argument("--out", help="Write to this file instead of stdout.")
     sch.set_defaults(func=cmd_config_schema)
+
+    r = sub.add_parser("run", help="Run active mapping on a pipeline (or resume a run).")
+    r.add_argument("config", nargs="?", help="Pipeline YAML file.")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
+    r.add_argument("--out", help="Run folder (default: output.dir of the config).")
+    r.add_argument("--resume", metavar="DIR", help="Continue the run in DIR from its last checkpoint.")
+    r.add_argument("--record", metavar="BAG", help="Record every observation to a rosbag2/MCAP bag.")
+    r.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="Show a progress bar (default: on a terminal).",
+    )
+    r.set_defaults(func=cmd_run)
 
     doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")
     doc.add_argument("--build", action="store_true", help="Compile every CPU kernel now.")

@@ -12,6 +12,8 @@ from pydantic import Field, model_validator
 
 from octosplat.core.interfaces import PluginConfig
 from octosplat.core.types import CameraIntrinsics
+from octosplat.eval.phenotyping import PhenotypingConfig
+from octosplat.eval.views import ViewMetricsConfig
 
 
 class CameraConfig(PluginConfig):
@@ -76,15 +78,16 @@ class EvalConfig(PluginConfig):
 
     enabled: bool = Field(True, description="Evaluate when the scene has ground truth.")
     threshold: float = Field(0.01, gt=0, description="Distance threshold in metres for precision/recall/F1.")
-    novel_views: int = Field(
-        8, ge=0, description="Held-out novel-view poses rendered for PSNR/SSIM/depth/mIoU."
-    )
-    dbscan_eps: float = Field(
-        0.02, gt=0, description="DBSCAN radius in metres for fruit clusters (phenotyping)."
-    )
-    dbscan_min_samples: int = Field(10, ge=1, description="DBSCAN minimum points per fruit cluster.")
+    novel_views: int = Field(8, ge=0, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU.")
     fruit_probability: float = Field(
         0.5, ge=0, le=1, description="A Gaussian counts as fruit when its fruit probability exceeds this."
+    )
+    phenotyping: PhenotypingConfig = Field(
+        default_factory=PhenotypingConfig,
+        description="Fruit denoising and DBSCAN clustering for count and volume.",
+    )
+    views: ViewMetricsConfig = Field(
+        default_factory=ViewMetricsConfig, description="Novel-view metric options."
     )
 
 

@@ -57,6 +57,13 @@ class Component(abc.ABC):
         self.config = config
         self.context = context or BuildContext()
 
+    def state_dict(self) -> dict[str, Any]:
+        """Run state to checkpoint (random generators, counters); stateless parts return ``{}``."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Restore what :meth:`state_dict` returned."""
+
 
 # ----------------------------------------------------------------------------- segmenter
 
@@ -222,6 +229,10 @@ class SplatBackbone(Component):
     @abc.abstractmethod
     def points(self, label: int | None = None) -> np.ndarray:
         """[N, 3] Gaussian centres, optionally only those whose likeliest class is ``label``."""
+
+    @abc.abstractmethod
+    def semantic_probs(self) -> Any:
+        """[N, C] class probabilities of every Gaussian (a torch tensor or a numpy array)."""
 
     @property
     @abc.abstractmethod

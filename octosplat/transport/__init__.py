@@ -1,1 +1,1 @@
-"""transport."""
+"""Transports: frames in and commands out (in-process, Zenoh, ROS 2)."""

@@ -1,1 +1,10 @@
-"""Registers the transport components of the core distribution (none yet)."""
+"""Registers the core transports: in-process (and Zenoh when its module loads)."""
+
+from octosplat import hookimpl
+
+
+@hookimpl
+def octosplat_register_transports(register):
+    from octosplat.transport.inprocess import InProcessTransport
+
+    register(InProcessTransport)

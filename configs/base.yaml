@@ -1,0 +1,49 @@
+# yaml-language-server: $schema=../octosplat.schema.json
+# Shared base of every OctoSplat pipeline: the paper's Table II defaults, stated explicitly.
+# Profiles (sim.yaml, lab.yaml, greenhouse.yaml) overlay this file with `extends: base.yaml`.
+
+camera:                      # RGB-D camera on the arm's flange (640x480, as in the paper)
+  width: 640
+  height: 480
+  hfov_deg: 60.0
+
+segmenter:
+  type: noisy_oracle         # object-level segmentation noise, P = 0.7 correct
+  p: 0.7
+
+occupancy:                   # low-resolution semantic OctoMap for planning
+  type: semantic_voxels
+  resolution: 0.05           # delta S [m]
+  max_range: 1.0             # max depth range for mapping [m]
+
+backbone:                    # semantic Gaussian Splatting for the reconstruction
+  type: sgs
+  iterations: 60             # K_mapping
+  max_range: 1.0
+  mixins: [robust_mapping, background_pruning]   # the paper's contribution; [] = vanilla
+
+gains:
+  exploration: {type: uvc}         # unknown voxel count, frontier and row-prior views
+  exploitation: {type: osamcep}    # occlusion- and semantic-aware entropy, fruit views
+
+sampler:
+  radius: 0.4                # viewpoint sphere around each fruit cluster [m]
+  azimuths: 10               # N_phi
+  elevations: 5              # N_theta
+  top_k: 20                  # K viewpoints kept for the planning graph
+  targets:
+    eps: 0.02                # DBSCAN radius [m]
+    min_samples: 10
+
+planner:
+  type: graph
+  n_near: 4                  # neighbours per node in joint space
+  k_exec: 4                  # viewpoints executed before replanning
+
+mission:
+  viewpoints_per_waypoint: 12
+  seed: 0
+
+eval:
+  threshold: 0.01            # precision/recall distance [m]
+  novel_views: 8

@@ -1,0 +1,109 @@
+"""End-of-run evaluation against the scene's ground truth: reconstruction, novel views, phenotyping.
+
+Scenes without ground truth (a live robot) skip the reconstruction and phenotyping accuracy
+metrics but still report the fruit clusters found.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from octosplat.core.types import SemanticClass
+from octosplat.pipeline.build import Components
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Evaluation:
+    """Metrics and the artefacts they came from.
+
+    Attributes:
+        metrics: flat metric name -> value (None where not applicable).
+        fruit_points: [N, 3] reconstructed fruit points, world frame, metres.
+        phenotyping: the :class:`~octosplat.eval.phenotyping.PhenotypingResult`.
+        views: ``(name, RenderOutput, reference Frame, ViewMetrics)`` per novel view.
+    """
+
+    metrics: dict[str, Any] = field(default_factory=dict)
+    fruit_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    phenotyping: Any = None
+    views: list[tuple[str, Any, Any, Any]] = field(default_factory=list)
+
+
+def fruit_points(c: Components, fruit_probability: float) -> np.ndarray:
+    """Reconstructed fruit points: centres of fruit Gaussians, or fruit voxels without splats."""
+    if c.backbone is None:
+        return np.asarray(c.occupancy.occupied_points(label=int(SemanticClass.FRUIT)), dtype=np.float64)
+    if c.backbone.num_gaussians == 0:
+        return np.zeros((0, 3))
+    from octosplat.pipeline.loop import gaussian_class_probs
+
+    probs = gaussian_class_probs(c.backbone)
+    pts = c.backbone.points()
+    fruit = (probs[:, int(SemanticClass.FRUIT)] > fruit_probability) & (
+        probs.argmax(axis=1) == int(SemanticClass.FRUIT)
+    )
+    return pts[fruit]
+
+
+def evaluate(config: Any, c: Components) -> Evaluation:
+    """Evaluate the maps of a finished run (``config.eval`` says what and how)."""
+    from octosplat.eval.geometry import reconstruction_metrics
+    from octosplat.eval.phenotyping import phenotype, phenotyping_accuracy
+
+    cfg = config.eval
+    ev = Evaluation()
+    ev.fruit_points = fruit_points(c, cfg.fruit_probability)
+    m = ev.metrics
+    truth = c.scene.ground_truth() if hasattr(c.scene, "ground_truth") else None
+    if truth is not None and cfg.enabled:
+        rec = reconstruction_metrics(ev.fruit_points, np.asarray(truth.points), cfg.threshold)
+        m.update({k: rec.as_dict()[k] for k in ("chamfer_m", "precision", "recall", "f1")})
+    else:
+        m.update({"chamfer_m": None, "precision": None, "recall": None, "f1": None})
+    ev.phenotyping = phenotype(ev.fruit_points, cfg.phenotyping)
+    if truth is not None and cfg.enabled:
+        acc = phenotyping_accuracy(ev.phenotyping, list(np.asarray(truth.volumes)))
+        m.update({"count_accuracy": acc["count_accuracy"], "volume_accuracy": acc["volume_accuracy"]})
+        m["gt_fruit_count"] = int(truth.count)
+    else:
+        m.update({"count_accuracy": None, "volume_accuracy": None})
+    m["fruit_count"] = int(ev.phenotyping.count)
+    m.update(_novel_views(config, c, ev))
+    m["num_gaussians"] = int(c.backbone.num_gaussians) if c.backbone is not None else 0
+    return ev
+
+
+def _novel_views(config: Any, c: Components, ev: Evaluation) -> dict[str, Any]:
+    out: dict[str, Any] = {"psnr": None, "ssim": None, "depth_l1_m": None, "miou": None}
+    n = config.eval.novel_views
+    if not (
+        config.eval.enabled and n > 0 and c.backbone is not None and hasattr(c.scene, "novel_view_poses")
+    ):
+        return out
+    from octosplat.eval.views import aggregate_view_metrics, view_metrics
+
+    poses = c.scene.novel_view_poses(n, seed=config.mission.seed)
+    observe = getattr(c.scene, "observe_exact", c.scene.observe)
+    scored = []
+    for i, T in enumerate(poses):
+        reference = observe(c.intrinsics, T)
+        render = c.backbone.render(c.intrinsics, T)
+        vm = view_metrics(render, reference, config.eval.views)
+        scored.append(vm)
+        ev.views.append((f"view {i}", render, reference, vm))
+    means = aggregate_view_metrics(scored).means()
+    out.update(
+        {
+            "psnr": means.get("psnr"),
+            "ssim": means.get("ssim"),
+            "depth_l1_m": means.get("depth_l1"),
+            "miou": means.get("miou"),
+        }
+    )
+    return out

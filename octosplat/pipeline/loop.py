@@ -1,0 +1,306 @@
+"""The active-mapping loop: observe, segment, map (occupancy and splats in parallel), plan, execute.
+
+Per base waypoint the loop collects up to ``mission.viewpoints_per_waypoint`` successful
+viewpoints. After each one the whole run state is checkpointed atomically, so a killed run
+resumes where it stopped and ends with the same maps as an uninterrupted one. A frame that
+fails validation is skipped and counted; it never stops the run.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from octosplat.core.errors import ValidationError
+from octosplat.core.types import Frame, Viewpoint
+from octosplat.pipeline.build import Components
+from octosplat.pipeline.timing import ViewpointTiming, cuda_peak_mb, peak_rss_mb
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LoopState:
+    """Everything the loop needs to continue after a checkpoint (plain data only).
+
+    Attributes:
+        waypoint_cursor: index into the visited waypoint list.
+        successes: successful viewpoints at the current waypoint.
+        failures: failed motions / rejected frames at the current waypoint.
+        queue: planned viewpoints not executed yet.
+        current: the camera's current viewpoint (pose and joints), or None before the first.
+        viewpoints: successful viewpoints so far (all waypoints).
+        camera_path: [M, 3] executed camera positions.
+        timings: one timings.csv row per successful viewpoint.
+        counters: rejected frames, failed motions, empty plans, ...
+        done: the mission finished.
+    """
+
+    waypoint_cursor: int = 0
+    successes: int = 0
+    failures: int = 0
+    queue: list[Viewpoint] = field(default_factory=list)
+    current: Viewpoint | None = None
+    viewpoints: int = 0
+    camera_path: list[list[float]] = field(default_factory=list)
+    timings: list[dict] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+    done: bool = False
+
+    def count(self, key: str, n: int = 1) -> None:
+        """Add ``n`` to counter ``key``."""
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    # -- plain-data round trip for checkpoints ---------------------------------------------
+    def as_tree(self) -> dict[str, Any]:
+        """The state as nested dicts/lists/arrays."""
+        return {
+            "waypoint_cursor": self.waypoint_cursor,
+            "successes": self.successes,
+            "failures": self.failures,
+            "queue": [_vp_tree(v) for v in self.queue],
+            "current": None if self.current is None else _vp_tree(self.current),
+            "viewpoints": self.viewpoints,
+            "camera_path": [list(map(float, p)) for p in self.camera_path],
+            "timings": self.timings,
+            "counters": dict(self.counters),
+            "done": self.done,
+        }
+
+    @classmethod
+    def from_tree(cls, t: dict[str, Any]) -> LoopState:
+        """Inverse of :meth:`as_tree`."""
+        return cls(
+            waypoint_cursor=int(t["waypoint_cursor"]),
+            successes=int(t["successes"]),
+            failures=int(t["failures"]),
+            queue=[_vp_from_tree(v) for v in t["queue"]],
+            current=None if t["current"] is None else _vp_from_tree(t["current"]),
+            viewpoints=int(t["viewpoints"]),
+            camera_path=[list(p) for p in t["camera_path"]],
+            timings=list(t["timings"]),
+            counters={k: int(v) for k, v in t["counters"].items()},
+            done=bool(t["done"]),
+        )
+
+
+def _vp_tree(vp: Viewpoint) -> dict[str, Any]:
+    return {
+        "T_world_cam": np.asarray(vp.T_world_cam, dtype=np.float64),
+        "kind": vp.kind,
+        "target_id": vp.target_id,
+        "joints": None if vp.joints is None else np.asarray(vp.joints, dtype=np.float64),
+        "gain": float(vp.gain),
+        "T_world_base": None if vp.T_world_base is None else np.asarray(vp.T_world_base, dtype=np.float64),
+    }
+
+
+def _vp_from_tree(t: dict[str, Any]) -> Viewpoint:
+    return Viewpoint(
+        T_world_cam=np.asarray(t["T_world_cam"], dtype=np.float64),
+        kind=str(t["kind"]),
+        target_id=None if t["target_id"] is None else int(t["target_id"]),
+        joints=None if t["joints"] is None else np.asarray(t["joints"], dtype=np.float64),
+        gain=float(t["gain"]),
+        T_world_base=None if t["T_world_base"] is None else np.asarray(t["T_world_base"], dtype=np.float64),
+    )
+
+
+def gaussian_class_probs(backbone: Any) -> np.ndarray:
+    """[N, C] numpy class probabilities of a backbone's Gaussians."""
+    p = backbone.semantic_probs()
+    if hasattr(p, "detach"):
+        p = p.detach().float().cpu().numpy()
+    return np.asarray(p, dtype=np.float64)
+
+
+class ActiveMapper:
+    """Runs the active-mapping mission over a scene's base waypoints.
+
+    Args:
+        config: the validated pipeline config.
+        components: its built parts (:func:`~octosplat.pipeline.build.build_components`).
+        on_viewpoint: called after every successful viewpoint with ``(state, timing)``;
+            the run folder uses it to checkpoint and to record.
+        progress: an object with ``update(state, timing, total)`` (a progress bar), or None.
+    """
+
+    def __init__(self, config: Any, components: Components, on_viewpoint=None, progress=None) -> None:
+        self.config = config
+        self.c = components
+        self.on_viewpoint = on_viewpoint
+        self.progress = progress
+        self.state = LoopState()
+        all_waypoints = self.c.scene.base_waypoints()
+        wanted = config.mission.waypoints
+        if wanted is None:
+            self.waypoints = list(all_waypoints)
+        else:
+            bad = [i for i in wanted if not 0 <= i < len(all_waypoints)]
+            if bad:
+                raise ValidationError(
+                    "mission.waypoints",
+                    bad,
+                    f"indices in [0, {len(all_waypoints) - 1}] of the scene's waypoints",
+                )
+            self.waypoints = [all_waypoints[i] for i in wanted]
+        if not self.waypoints:
+            raise ValidationError("scene", type(self.c.scene).__name__, "a scene with base waypoints")
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="octosplat-map")
+
+    @property
+    def total_viewpoints(self) -> int:
+        """The most viewpoints the mission can take."""
+        return len(self.waypoints) * self.config.mission.viewpoints_per_waypoint
+
+    # -- one step ----------------------------------------------------------------------------
+    def targets(self) -> list:
+        """Fruit targets: DBSCAN clusters of fruit Gaussians (or fruit voxels without splats)."""
+        from octosplat.planning.targets import targets_from_gaussians, targets_from_occupancy
+
+        cfg = self.config.sampler.targets
+        if self.c.backbone is not None:
+            if self.c.backbone.num_gaussians == 0:
+                return []
+            return targets_from_gaussians(
+                self.c.backbone.points(), gaussian_class_probs(self.c.backbone), cfg
+            )
+        return targets_from_occupancy(self.c.occupancy, cfg)
+
+    def _current(self, T_world_base: np.ndarray) -> Viewpoint:
+        cur = self.state.current
+        if cur is not None and cur.joints is not None:
+            if cur.T_world_base is not None and np.allclose(cur.T_world_base, T_world_base):
+                return cur
+            q = np.asarray(cur.joints, dtype=np.float64)
+        else:
+            q = np.zeros(6)
+        T = self.c.arm.camera_pose_world(q, T_world_base)
+        return Viewpoint(T_world_cam=T, kind="current", joints=q, T_world_base=np.asarray(T_world_base))
+
+    def plan(self, T_world_base: np.ndarray, timing: ViewpointTiming) -> list[Viewpoint]:
+        """One planning step from the current maps; the viewpoints to execute next."""
+        from octosplat.planning.selection import plan_step
+
+        with timing.phase("planning"):
+            current = self._current(T_world_base)
+            result = plan_step(
+                self.c.occupancy,
+                self.c.table,
+                self.c.planner,
+                self.c.gains,
+                current,
+                T_world_base,
+                config=self.config.sampler,
+                targets=self.targets(),
+                intrinsics=self.c.intrinsics,
+            )
+        for vp in result.viewpoints:
+            vp.T_world_base = np.asarray(T_world_base, dtype=np.float64)
+        log.debug("plan: %s -> %d viewpoints", result.counts, len(result.viewpoints))
+        return list(result.viewpoints)
+
+    def segment(self, frame: Frame, timing: ViewpointTiming) -> Frame:
+        """The frame with the segmenter's labels and confidence (validated)."""
+        with timing.phase("segmentation"):
+            seg = self.c.segmenter.segment(frame)
+            return frame.with_segmentation(seg.labels, seg.confidence)
+
+    def map(self, frame: Frame, timing: ViewpointTiming) -> None:
+        """Integrate occupancy and map splats, concurrently when configured (Parallel Mapping)."""
+
+        def occupancy() -> Any:
+            t0 = time.perf_counter()
+            stats = self.c.occupancy.integrate(frame)
+            timing.seconds["occupancy_mapping"] = time.perf_counter() - t0
+            return stats
+
+        def splats() -> Any:
+            t0 = time.perf_counter()
+            added = self.c.backbone.add_frame(frame)
+            stats = self.c.backbone.optimize(self.config.backbone.iterations)
+            timing.seconds["splat_mapping"] = time.perf_counter() - t0
+            return added, stats
+
+        with timing.phase("mapping"):
+            if self.c.backbone is None:
+                occupancy()
+            elif self.config.mission.parallel_mapping:
+                futures = [self._pool.submit(occupancy), self._pool.submit(splats)]
+                for f in futures:
+                    f.result()
+            else:
+                occupancy()
+                splats()
+
+    def step(self) -> bool:
+        """Execute one viewpoint (planning first when nothing is queued); False when done."""
+        s, mission = self.state, self.config.mission
+        if s.waypoint_cursor >= len(self.waypoints):
+            s.done = True
+            return False
+        if s.successes >= mission.viewpoints_per_waypoint or s.failures > mission.max_failures_per_waypoint:
+            self._next_waypoint()
+            return True
+        base = self.waypoints[s.waypoint_cursor]
+        timing = ViewpointTiming(index=s.viewpoints, waypoint=s.waypoint_cursor)
+        if not s.queue:
+            s.queue = self.plan(base, timing)
+            if not s.queue:
+                s.count("empty_plans")
+                log.info("waypoint %d: nothing reachable and informative is left", s.waypoint_cursor)
+                self._next_waypoint()
+                return True
+        vp = s.queue.pop(0)
+        with timing.phase("execution"):
+            frame = self.c.executor.execute(vp)
+        if frame is None:
+            s.count("failed_motions")
+            s.failures += 1
+            return True
+        try:
+            frame = self.segment(frame, timing)
+        except ValidationError as e:
+            s.count("rejected_frames")
+            s.failures += 1
+            log.warning("frame rejected: %s", e)
+            return True
+        if not frame.valid_depth_mask().any():
+            s.count("frames_without_depth")
+        self.map(frame, timing)
+        s.current = vp
+        s.successes += 1
+        s.viewpoints += 1
+        s.camera_path.append(list(map(float, frame.camera_center)))
+        timing.num_gaussians = self.c.backbone.num_gaussians if self.c.backbone is not None else 0
+        timing.rss_mb = peak_rss_mb()
+        timing.cuda_mb = cuda_peak_mb()
+        s.timings.append(timing.row())
+        if self.on_viewpoint is not None:
+            self.on_viewpoint(self, frame, timing)
+        if self.progress is not None:
+            self.progress.update(self, timing)
+        return True
+
+    def _next_waypoint(self) -> None:
+        s = self.state
+        s.waypoint_cursor += 1
+        s.successes = 0
+        s.failures = 0
+        s.queue = []
+        if s.waypoint_cursor >= len(self.waypoints):
+            s.done = True
+
+    def run(self) -> LoopState:
+        """Step until the mission is done; returns the final state."""
+        try:
+            while self.step():
+                pass
+        finally:
+            self._pool.shutdown(wait=True)
+        return self.state
