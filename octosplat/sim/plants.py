@@ -141,9 +141,9 @@ class TomatoVariant:
 
     name: str = "tomato"
     height: tuple[float, float] = (1.0, 1.25)
-    internode: tuple[float, float] = (0.075, 0.095)
-    leaflets: int = 7
-    rachis_length: tuple[float, float] = (0.20, 0.30)
+    internode: tuple[float, float] = (0.06, 0.08)
+    leaflets: int = 9
+    rachis_length: tuple[float, float] = (0.26, 0.38)
     trusses: tuple[int, int] = (3, 5)
     truss_size: tuple[int, int] = (4, 7)
     fruit_radius: tuple[float, float] = (0.021, 0.028)
@@ -581,16 +581,17 @@ def _pack_truss(
     )
     pos += rng.normal(scale=0.003, size=pos.shape)
     need = radii[:, None] + radii[None, :] + gap
-    for _ in range(200):
+    chain = need[np.arange(1, n), np.arange(n - 1)]
+    off_diag = 1 - np.eye(n)
+    for _ in range(120):
         diff = pos[:, None] - pos[None]
         dist = np.linalg.norm(diff, axis=2) + np.eye(n)
-        push = np.clip(need - dist, 0, None) * (1 - np.eye(n))
+        push = np.clip(need - dist, 0, None) * off_diag
         pos += 0.5 * (push[:, :, None] * diff / dist[:, :, None]).sum(axis=1)
-        # cohesion: each fruit drifts towards its chain neighbours (keeps the cluster tight)
-        for i in range(1, n):
-            v = pos[i - 1] - pos[i]
-            dv = np.linalg.norm(v)
-            pos[i] += 0.3 * max(dv - need[i, i - 1], 0.0) * v / max(dv, 1e-9)
+        # cohesion: each fruit drifts towards its predecessor on the truss (keeps the cluster tight)
+        v = pos[:-1] - pos[1:]
+        dv = np.maximum(np.linalg.norm(v, axis=1), 1e-9)
+        pos[1:] += (0.3 * np.clip(dv - chain, 0, None) / dv)[:, None] * v
     for _ in range(50):  # hard separation
         diff = pos[:, None] - pos[None]
         dist = np.linalg.norm(diff, axis=2) + np.eye(n) * 1e3
@@ -638,7 +639,7 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
             k = min(int(frac * (len(rachis) - 1)), len(rachis) - 2)
             q, tan = rachis[k], _unit(rachis[k + 1] - rachis[k])
             lat = _unit(np.cross(tan, UP) + 1e-6)
-            size = (0.055 + 0.02 * frac) * young
+            size = (0.065 + 0.035 * frac) * young
             dirs = [tan] if j == pairs else [_unit(lat + 0.3 * tan), _unit(-lat + 0.3 * tan)]
             for d in dirs:
                 d = _unit(d + rng.normal(scale=0.12, size=3) + [0, 0, rng.uniform(-0.1, 0.2)])

@@ -41,7 +41,7 @@ class Lighting:
 
     sun_elevation_deg: float = 60.0
     sun_azimuth_deg: float = 35.0
-    sun: float = 0.85
+    sun: float = 0.9
     ambient: float = 0.55
     sky_zenith: tuple[float, float, float] = (0.62, 0.72, 0.86)
     sky_horizon: tuple[float, float, float] = (0.86, 0.88, 0.90)
@@ -136,7 +136,7 @@ class Renderer:
         albedo = m.vertex_albedo
         ti = m.tri_instance
         self.tables = ShadingTables(
-            ambient=(albedo * (L.ambient * (0.2 + 0.8 * sky_vis))[:, None]).astype(np.float32),
+            ambient=(albedo * (L.ambient * (0.35 + 0.65 * sky_vis))[:, None]).astype(np.float32),
             direct=(albedo * (L.sun * sun_vis)[:, None]).astype(np.float32),
             sun_vis=sun_vis.astype(np.float32),
             vertex_normals=vn.astype(np.float32),

@@ -1,0 +1,461 @@
+"""The embedded simulated scenes (``greenhouse``, ``lab``, ``greenhouse_pots``): a camera that
+can be put anywhere, mobile-base waypoints, held-out novel views and the fruit ground truth.
+
+A scene renders noise-free images and then applies the sensor models of
+:mod:`octosplat.sim.noise`, plant sway and camera pose error as configured; everything is a
+function of the config (seed included) and of the frame's running index. Segmentation is not
+done here: a frame carries ``ground_truth`` and no labels, and a segmenter fills them in.
+
+World frame: z up, metres; the mapped row runs along +x on y = 0 starting at x = 0, the ground
+is z = 0. Mobile-base poses use x forward, y left, z up with the origin at the arm mount.
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import Field
+
+from octosplat.core.errors import ValidationError
+from octosplat.core.geometry import look_at
+from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
+from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth, check_rigid
+from octosplat.sim import layouts
+from octosplat.sim.meshing import axis_angle
+from octosplat.sim.noise import DepthNoiseConfig, frame_rng, stereo_depth
+from octosplat.sim.render import Lighting, Renderer
+from octosplat.sim.world import FruitTruth
+
+log = logging.getLogger(__name__)
+
+DEFAULT_HFOV_DEG = 69.4
+"""Horizontal field of view of the default camera (a D435-class colour camera), degrees."""
+
+
+def default_intrinsics(
+    width: int = 640, height: int = 480, hfov_deg: float = DEFAULT_HFOV_DEG
+) -> CameraIntrinsics:
+    """The simulator's default pinhole camera: square pixels, centred principal point.
+
+    Raises:
+        ValidationError: naming ``intrinsics.width`` / ``intrinsics.height`` for a size <= 0.
+    """
+    if not 1.0 < hfov_deg < 179.0:
+        raise ValidationError("hfov_deg", hfov_deg, "a horizontal field of view in (1, 179) degrees")
+    return CameraIntrinsics.from_fov(width, height, hfov_deg)
+
+
+class SwayConfig(PluginConfig):
+    """Wind-induced plant motion between frames."""
+
+    amplitude: float = Field(
+        0.0, ge=0.0, le=0.2, description="Peak horizontal displacement of a plant's top, metres (0: no wind)."
+    )
+    period: float = Field(3.0, gt=0.0, description="Period of the main sway oscillation, seconds.")
+    frame_interval: float = Field(
+        1.0, gt=0.0, description="Simulated time between two observations, seconds."
+    )
+
+
+class PoseErrorConfig(PluginConfig):
+    """Error between the reported and the true camera pose (localisation and kinematics)."""
+
+    translation_std: float = Field(
+        0.0, ge=0.0, le=0.5, description="Std of the position error per axis, metres."
+    )
+    rotation_std_deg: float = Field(
+        0.0, ge=0.0, le=20.0, description="Std of the orientation error per axis, degrees."
+    )
+
+
+class SimSceneConfig(PluginConfig):
+    """Options every simulated scene shares."""
+
+    seed: int = Field(0, ge=0, description="Seed of plant models, textures and every noise draw.")
+    depth_noise: DepthNoiseConfig = Field(
+        default_factory=DepthNoiseConfig,
+        description="Stereo-like depth noise (switch it off with enabled: false).",
+    )
+    rgb_noise: float = Field(
+        0.01, ge=0.0, le=0.2, description="Std of the per-pixel colour noise on a 0-1 scale."
+    )
+    sway: SwayConfig = Field(
+        default_factory=SwayConfig, description="Wind-induced plant sway between frames."
+    )
+    pose_error: PoseErrorConfig = Field(
+        default_factory=PoseErrorConfig, description="Camera pose error (frames report the commanded pose)."
+    )
+    base_height: float = Field(
+        0.35, ge=0.0, le=2.0, description="Height of the arm mount above the ground, metres."
+    )
+    waypoint_offset: float = Field(
+        0.75,
+        gt=0.0,
+        le=3.0,
+        description="Distance from the outermost plant line to the base waypoints, metres.",
+    )
+    fruit_point_spacing: float = Field(
+        0.002, gt=0.0, le=0.02, description="Mean spacing of the ground-truth fruit surface points, metres."
+    )
+    sun_elevation_deg: float | None = Field(
+        None, ge=0.0, le=90.0, description="Sun elevation, degrees (None: the scene's own lighting)."
+    )
+    sun_azimuth_deg: float | None = Field(
+        None, description="Sun azimuth from +x towards +y, degrees (None: the scene's own lighting)."
+    )
+
+
+@dataclass(frozen=True)
+class RowPrior:
+    """What a grower knows about a row before mapping it (for bootstrap viewpoints).
+
+    Attributes:
+        start: [3] start of the row's centre line on the ground, metres.
+        end: [3] end of it, metres.
+        half_width: distance from the centre line to the outer plant stems, metres.
+        plant_height: mean plant height above the ground, metres.
+    """
+
+    start: np.ndarray
+    end: np.ndarray
+    half_width: float
+    plant_height: float
+
+
+class SimScene(Scene):
+    """A simulated scene: geometry built on construction (about a second), observed many times."""
+
+    Config: ClassVar[type[SimSceneConfig]]
+
+    def __init__(self, config: SimSceneConfig, context: BuildContext | None = None) -> None:
+        if isinstance(config, dict):
+            config = self.Config(**config)
+        super().__init__(config, context)
+        t0 = time.perf_counter()
+        self.layout = self._layout()
+        light = self.layout.lighting
+        if config.sun_elevation_deg is not None or config.sun_azimuth_deg is not None:
+            light = Lighting(
+                **{
+                    **light.__dict__,
+                    **(
+                        {"sun_elevation_deg": config.sun_elevation_deg}
+                        if config.sun_elevation_deg is not None
+                        else {}
+                    ),
+                    **(
+                        {"sun_azimuth_deg": config.sun_azimuth_deg}
+                        if config.sun_azimuth_deg is not None
+                        else {}
+                    ),
+                }
+            )
+        self.mesh = self.layout.world.build()
+        self.renderer = Renderer(self.mesh, light, seed=config.seed)
+        self._rest_vertices = self.mesh.vertices
+        self._swayed = False
+        self._truth: FruitTruth | None = None
+        self.frames_observed = 0
+        log.info(
+            "%s scene built in %.2f s: %d triangles, %d instances",
+            self.name,
+            time.perf_counter() - t0,
+            len(self.mesh.triangles),
+            self.mesh.num_instances,
+        )
+
+    @classmethod
+    def create(cls, **options: Any) -> SimScene:
+        """Build the scene from keyword options (validated by its ``Config``)."""
+        return cls(cls.Config(**options))
+
+    @abc.abstractmethod
+    def _layout(self) -> layouts.Layout:
+        """Place the scene's objects."""
+
+    # -- observing -----------------------------------------------------------------------------
+    def observe(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """The frame a camera at ``T_world_cam`` [4, 4] (OpenCV axes) sees now.
+
+        Advances the scene's clock by one frame (plant sway), renders from the true camera pose
+        (the commanded pose with the configured pose error; the frame reports the commanded one,
+        ``extras["T_world_cam_true"]`` the true one) and applies colour and depth noise. A pose
+        that sees nothing gives a frame without valid depth and a logged warning.
+
+        Raises:
+            ValidationError: naming ``intrinsics`` or ``T_world_cam`` when malformed.
+        """
+        if not isinstance(intrinsics, CameraIntrinsics):
+            raise ValidationError("intrinsics", type(intrinsics).__name__, "a CameraIntrinsics")
+        T_cmd = check_rigid(T_world_cam, "T_world_cam")
+        frame_id = self.frames_observed
+        self.frames_observed += 1
+        cfg = self.config
+        self._set_sway(frame_id)
+        T_true = self._perturbed(T_cmd, frame_id)
+        res = self.renderer.render(intrinsics, T_true)
+        rgb = (
+            _rgb_noise(res.rgb, cfg.rgb_noise, frame_rng(cfg.seed, frame_id, 1))
+            if cfg.rgb_noise > 0
+            else res.rgb
+        )
+        depth = stereo_depth(
+            res.depth, res.rgb, intrinsics, cfg.depth_noise, frame_rng(cfg.seed, frame_id, 2)
+        )
+        if not np.any(res.depth > 0):
+            log.warning(
+                "%s frame %d: the camera at %s sees no surface", self.name, frame_id, T_cmd[:3, 3].round(3)
+            )
+        return Frame(
+            rgb=rgb,
+            depth=depth,
+            intrinsics=intrinsics,
+            T_world_cam=T_cmd,
+            timestamp=frame_id * cfg.sway.frame_interval,
+            ground_truth=GroundTruth(labels=res.labels, instances=res.instances, depth=res.depth),
+            frame_id=frame_id,
+            extras={"T_world_cam_true": T_true, "scene": self.name},
+        )
+
+    def observe_exact(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """The noise-free view of the scene at rest from exactly ``T_world_cam`` (for evaluating
+        novel views): exact depth, no colour noise, no pose error; the clock does not advance and
+        the frame's id is -1."""
+        if not isinstance(intrinsics, CameraIntrinsics):
+            raise ValidationError("intrinsics", type(intrinsics).__name__, "a CameraIntrinsics")
+        T = check_rigid(T_world_cam, "T_world_cam")
+        if self._swayed:
+            self.renderer.set_vertices(self._rest_vertices)
+            self._swayed = False
+        res = self.renderer.render(intrinsics, T)
+        return Frame(
+            rgb=res.rgb,
+            depth=res.depth.copy(),
+            intrinsics=intrinsics,
+            T_world_cam=T,
+            ground_truth=GroundTruth(labels=res.labels, instances=res.instances, depth=res.depth),
+            frame_id=-1,
+            extras={"T_world_cam_true": T, "scene": self.name},
+        )
+
+    def reset(self) -> None:
+        """Restart the clock: the next observation is frame 0 again, plants at rest."""
+        self.frames_observed = 0
+        if self._swayed:
+            self.renderer.set_vertices(self._rest_vertices)
+            self._swayed = False
+
+    def state_dict(self) -> dict[str, Any]:
+        """The scene's clock (everything else follows from the config)."""
+        return {"frames_observed": self.frames_observed}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore the clock from :meth:`state_dict`."""
+        self.reset()
+        self.frames_observed = int(state["frames_observed"])
+
+    def _perturbed(self, T: np.ndarray, frame_id: int) -> np.ndarray:
+        pe = self.config.pose_error
+        if pe.translation_std == 0 and pe.rotation_std_deg == 0:
+            return T
+        rng = frame_rng(self.config.seed, frame_id, 3)
+        delta = np.eye(4)
+        rot = rng.normal(scale=np.deg2rad(pe.rotation_std_deg), size=3)
+        angle = float(np.linalg.norm(rot))
+        if angle > 0:
+            delta[:3, :3] = axis_angle(rot[None] / angle, [angle])[0]
+        delta[:3, 3] = rng.normal(scale=pe.translation_std, size=3)
+        return T @ delta
+
+    def _set_sway(self, frame_id: int) -> None:
+        sw = self.config.sway
+        if sw.amplitude == 0:
+            return
+        t = frame_id * sw.frame_interval
+        m = self.mesh
+        n_plants = int(m.vertex_plant.max()) + 1
+        rng = np.random.default_rng([self.config.seed, 41])
+        heading = rng.uniform(0, 2 * np.pi, n_plants)
+        ph = rng.uniform(0, 2 * np.pi, (n_plants, 4))
+        w = 2 * np.pi / sw.period
+        along = 0.75 * np.sin(w * t + ph[:, 0]) + 0.25 * np.sin(2.7 * w * t + ph[:, 1])
+        across = 0.35 * (0.7 * np.sin(1.3 * w * t + ph[:, 2]) + 0.3 * np.sin(3.1 * w * t + ph[:, 3]))
+        disp = np.zeros((n_plants + 1, 3))  # row 0: fixtures (vertex_plant -1)
+        disp[1:, 0] = sw.amplitude * (along * np.cos(heading) - across * np.sin(heading))
+        disp[1:, 1] = sw.amplitude * (along * np.sin(heading) + across * np.cos(heading))
+        bend = (m.vertex_height.astype(np.float64) ** 2)[:, None]
+        verts = self._rest_vertices + (disp[m.vertex_plant + 1] * bend).astype(np.float32)
+        self.renderer.set_vertices(verts)
+        self._swayed = True
+
+    # -- robot and evaluation ------------------------------------------------------------------
+    def row_prior(self) -> RowPrior:
+        """The mapped row's centre line, half width and mean plant height."""
+        L = self.layout
+        return RowPrior(L.row_start.copy(), L.row_end.copy(), L.half_width, L.plant_height)
+
+    def base_waypoints(self) -> list[np.ndarray]:
+        """Six mobile-base poses [4, 4]: three along the -y side driving +x, then three along the
+        +y side driving -x (the robot turns at the row's end). Base axes: x forward, y left (towards
+        the row), z up; origin at the arm mount, ``base_height`` above the ground."""
+        L, cfg = self.layout, self.config
+        x0, x1 = float(L.row_start[0]), float(L.row_end[0])
+        xs = x0 + (x1 - x0) * (np.arange(3) + 0.5) / 3.0
+        off = L.half_width + cfg.waypoint_offset
+        poses = []
+        for side, yaw, order in ((-1.0, 0.0, xs), (1.0, np.pi, xs[::-1])):
+            for x in order:
+                T = np.eye(4)
+                c, s = np.cos(yaw), np.sin(yaw)
+                T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+                T[:3, 3] = (x, side * off + float(L.row_start[1]), cfg.base_height)
+                poses.append(T)
+        return poses
+
+    def ground_truth(self) -> FruitTruth:
+        """Fruit surface points, volumes, centroids, clusters and count of the mapped plants
+        (rest pose), computed once."""
+        if self._truth is None:
+            self._truth = self.layout.world.fruit_truth(self.config.fruit_point_spacing)
+        return self._truth
+
+    def novel_view_poses(self, n: int, seed: int = 0) -> list[np.ndarray]:
+        """``n`` held-out camera poses [4, 4] (OpenCV axes) aimed at fruit clusters from 0.3-0.5 m.
+
+        Each pose looks at a random fruit cluster's centroid from the aisle side (azimuth within
+        70 degrees of the row normal, elevation -20 to 45 degrees) and keeps 5 cm clear of every
+        surface. They come from their own random stream (scene seed, ``seed``) and are meant for
+        evaluation only, never for mapping.
+
+        Raises:
+            ValidationError: naming ``n`` when it is negative.
+        """
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise ValidationError("n", n, "a number of poses >= 0")
+        truth = self.ground_truth()
+        if truth.count == 0 or n == 0:
+            if n:
+                log.warning("%s: no fruit to aim novel views at", self.name)
+            return []
+        ids = np.unique(truth.clusters)
+        centres = np.stack([truth.centroids[truth.clusters == c].mean(axis=0) for c in ids])
+        rng = np.random.default_rng([self.config.seed, int(seed), 77])
+        mid_y = float(self.layout.row_start[1])
+        poses: list[np.ndarray] = []
+        for _ in range(400 * n):
+            if len(poses) == n:
+                break
+            c = centres[rng.integers(len(centres))]
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            az = np.pi / 2 * side + rng.uniform(-1.22, 1.22)  # around +-y
+            el = rng.uniform(np.deg2rad(-20.0), np.deg2rad(45.0))
+            r = rng.uniform(0.3, 0.5)
+            eye = c + r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+            if not 0.15 <= eye[2] <= 1.8 or (eye[1] - mid_y) * side < self.layout.half_width + 0.05:
+                continue
+            clear = self.renderer.raycasting_scene.compute_distance(
+                np.asarray(eye[None], np.float32)
+            ).numpy()[0]
+            if clear < 0.05:
+                continue
+            poses.append(look_at(eye, c))
+        if len(poses) < n:
+            log.warning("%s: found %d of %d clear novel views", self.name, len(poses), n)
+        return poses
+
+
+def _rgb_noise(rgb: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    """``rgb`` [H, W, 3] uint8 with additive Gaussian noise of ``std`` (0-1 scale), clipped."""
+    noise = rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(255.0 * std)
+    return np.clip(rgb.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+
+
+# ----------------------------------------------------------------------------- the scenes
+
+
+class GreenhouseScene(SimScene):
+    """One of the paper's 30 simulated greenhouse rows: rows 1-2 and 3-4 are two bell-pepper
+    variants, rows 5-6 tomatoes in tight clusters; replicas turn every plant at random."""
+
+    name: ClassVar[str] = "greenhouse"
+
+    class Config(SimSceneConfig):
+        """A simulated greenhouse crop row."""
+
+        type: Literal["greenhouse"] = "greenhouse"
+        row: int = Field(1, ge=1, le=layouts.NUM_ROWS, description="Crop row 1-6 (rows 5-6 are tomatoes).")
+        replica: int = Field(
+            1, ge=1, le=layouts.NUM_REPLICAS, description="Replica 1-5 (plant orientations)."
+        )
+        plant_spacing: float = Field(
+            0.5, gt=0.1, le=2.0, description="Distance between plants along the row, m."
+        )
+        row_spacing: float = Field(
+            2.0,
+            ge=1.2,
+            le=6.0,
+            description="Distance to the neighbouring rows (beyond the mapping range), m.",
+        )
+        neighbour_rows: bool = Field(True, description="Place the neighbouring rows (background).")
+
+    def _layout(self) -> layouts.Layout:
+        c = self.config
+        return layouts.greenhouse_row(
+            c.row, c.replica, c.seed, c.plant_spacing, c.row_spacing, c.neighbour_rows
+        )
+
+
+class LabScene(SimScene):
+    """The lab: four synthetic plants bearing bell peppers and limes, 0.5 m apart, in a room."""
+
+    name: ClassVar[str] = "lab"
+
+    class Config(SimSceneConfig):
+        """The simulated lab."""
+
+        type: Literal["lab"] = "lab"
+        replica: int = Field(1, ge=1, le=10, description="Scene 1-10 (plant orientations).")
+        plant_spacing: float = Field(0.5, gt=0.1, le=2.0, description="Distance between plants, m.")
+        pose_error: PoseErrorConfig = Field(
+            default_factory=lambda: PoseErrorConfig(translation_std=0.003, rotation_std_deg=0.3),
+            description="Camera pose error (visual odometry + arm kinematics in the lab).",
+        )
+
+    def _layout(self) -> layouts.Layout:
+        return layouts.lab(self.config.replica, self.config.seed, self.config.plant_spacing)
+
+
+class GreenhousePotsScene(SimScene):
+    """The real greenhouse's setup: eight potted bell peppers with green, red and yellow fruits
+    in two rows of four, with wind sway and pose error by default."""
+
+    name: ClassVar[str] = "greenhouse_pots"
+
+    class Config(SimSceneConfig):
+        """The simulated potted-pepper greenhouse."""
+
+        type: Literal["greenhouse_pots"] = "greenhouse_pots"
+        replica: int = Field(1, ge=1, le=10, description="Scene 1-10 (plant orientations).")
+        plant_spacing: float = Field(0.5, gt=0.1, le=2.0, description="Distance between plants in a row, m.")
+        row_gap: float = Field(0.5, gt=0.1, le=2.0, description="Distance between the two rows of pots, m.")
+        sway: SwayConfig = Field(
+            default_factory=lambda: SwayConfig(amplitude=0.01),
+            description="Wind-induced plant sway between frames.",
+        )
+        pose_error: PoseErrorConfig = Field(
+            default_factory=lambda: PoseErrorConfig(translation_std=0.005, rotation_std_deg=0.5),
+            description="Camera pose error (ZED SLAM + arm kinematics).",
+        )
+
+    def _layout(self) -> layouts.Layout:
+        c = self.config
+        return layouts.greenhouse_pots(c.replica, c.seed, c.plant_spacing, c.row_gap)
+
+
+SCENES: dict[str, type[SimScene]] = {c.name: c for c in (GreenhouseScene, LabScene, GreenhousePotsScene)}
+"""The simulated scenes by registry name."""
