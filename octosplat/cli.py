@@ -157,6 +157,17 @@ def _print_metrics(metrics: dict, out: str) -> None:
         print(f"  {spv:.2f} s per viewpoint, peak memory {metrics.get('peak_memory_mb')} MB")
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Map a recorded bag offline with any pipeline (the backbone comparison protocol)."""
+    from octosplat.config import load_config
+    from octosplat.pipeline.replay import replay
+
+    cfg = load_config(args.config, args.set)
+    out = args.out or cfg.output.dir
+    _print_metrics(replay(args.bag, cfg, out), out)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, including sub-commands added by plugins."""
     parser = argparse.ArgumentParser(
@@ -197,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="Show a progress bar (default: on a terminal).",
     )
     r.set_defaults(func=cmd_run)
+
+    rp = sub.add_parser("replay", help="Map a recorded rosbag2/MCAP bag offline with a pipeline.")
+    rp.add_argument("bag", help="Bag folder or .mcap file.")
+    rp.add_argument("--config", required=True, help="Pipeline YAML file (its scene gives the ground truth).")
+    rp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
+    rp.add_argument("--out", help="Run folder (default: output.dir of the config).")
+    rp.set_defaults(func=cmd_replay)
 
     doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")
     doc.add_argument("--build", action="store_true", help="Compile every CPU kernel now.")

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Union
 from pydantic import BaseModel, BeforeValidator, Field, ValidationError, create_model
 
 from octosplat.config.loader import Layered, apply_overrides, load_layers
-from octosplat.config.sections import CameraConfig, EvalConfig, MissionConfig, OutputConfig
+from octosplat.config.sections import BagConfig, CameraConfig, EvalConfig, MissionConfig, OutputConfig
 from octosplat.core.errors import ConfigError
 from octosplat.core.interfaces import PluginConfig
 from octosplat.plugins import Registry, get_registry
@@ -135,6 +135,7 @@ def build_pipeline_model(registry: Registry | None = None) -> type[BaseModel]:
     fields["mission"] = (MissionConfig, Field(default_factory=MissionConfig))
     fields["eval"] = (EvalConfig, Field(default_factory=EvalConfig))
     fields["output"] = (OutputConfig, Field(default_factory=OutputConfig))
+    fields["bag"] = (BagConfig, Field(default_factory=BagConfig))
     for section, spec in EXTERNAL_SECTIONS.items():
         model = _import(spec)
         if section == "robot":
@@ -160,6 +161,7 @@ def build_pipeline_model(registry: Registry | None = None) -> type[BaseModel]:
         "mission",
         "eval",
         "output",
+        "bag",
     ]
     ordered = {k: fields[k] for k in order}
     return create_model("PipelineConfig", __base__=PluginConfig, **ordered)

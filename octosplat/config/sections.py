@@ -14,6 +14,7 @@ from octosplat.core.interfaces import PluginConfig
 from octosplat.core.types import CameraIntrinsics
 from octosplat.eval.phenotyping import PhenotypingConfig
 from octosplat.eval.views import ViewMetricsConfig
+from octosplat.io.bag_topics import BagTopics
 
 
 class CameraConfig(PluginConfig):
@@ -100,3 +101,20 @@ class OutputConfig(PluginConfig):
     report: bool = Field(True, description="Write report.md with figures.")
     record: str | None = Field(None, description="Record every observation to this rosbag2/MCAP bag path.")
     progress: bool = Field(True, description="Show a progress bar on a terminal.")
+
+
+class BagConfig(PluginConfig):
+    """Recorded observations (rosbag2/MCAP, standard ROS 2 messages): topics and replay options."""
+
+    topics: BagTopics = Field(
+        default_factory=BagTopics, description="Topic and frame names, for record and replay."
+    )
+    sync_tolerance: float = Field(
+        0.015, ge=0, description="Seconds two header stamps may differ and still form one frame (replay)."
+    )
+    pose_source: Literal["auto", "pose", "tf"] = Field(
+        "auto", description="Camera pose from the PoseStamped topic, from /tf, or whichever the bag has."
+    )
+    camera_frame_is_optical: bool = Field(
+        True, description="False when topics.camera_frame is a body frame (x forward, z up), not optical."
+    )

@@ -153,6 +153,20 @@ class ActiveMapper:
             raise ValidationError("scene", type(self.c.scene).__name__, "a scene with base waypoints")
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="octosplat-map")
 
+    def _init_offline(self, config: Any, components: Components) -> None:
+        """Set up only the mapping half (segment + map), for replaying recorded frames."""
+        self.config = config
+        self.c = components
+        self.on_viewpoint = None
+        self.progress = None
+        self.state = LoopState()
+        self.waypoints = []
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="octosplat-map")
+
+    def close(self) -> None:
+        """Stop the mapping threads."""
+        self._pool.shutdown(wait=True)
+
     @property
     def total_viewpoints(self) -> int:
         """The most viewpoints the mission can take."""
@@ -302,5 +316,5 @@ class ActiveMapper:
             while self.step():
                 pass
         finally:
-            self._pool.shutdown(wait=True)
+            self.close()
         return self.state
