@@ -153,9 +153,9 @@ class _Composite(torch.autograd.Function):
         outs = kernel().composite_forward(
             means2d, conics, depths, opacities, features, radii, width, height, BAND_HEIGHT, KERNEL_CONSTANTS
         )
-        feats, depth, alpha, final_T, last_rank, order, band_start, band_items, slot_start, boxes = outs
+        feats, depth, alpha, final_T, last_rank, order, band_start, band_items, slot_start = outs
         ctx.save_for_backward(
-            means2d, conics, depths, opacities, features, order, band_start, band_items, slot_start, boxes,
+            means2d, conics, depths, opacities, features, order, band_start, band_items, slot_start, radii,
             feats, depth, final_T, last_rank,
         )  # fmt: skip
         ctx.size = (width, height)

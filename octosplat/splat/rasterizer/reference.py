@@ -111,7 +111,8 @@ def project(inp: RasterInputs) -> Projection:
         on_image = (m2[:, 0] + rx > 0) & (m2[:, 0] - rx < w) & (m2[:, 1] + ry > 0) & (m2[:, 1] - ry < h)
         visible = finite & in_depth & pos_def & bright & ((rx > 0) | (ry > 0)) & on_image
         radii = torch.stack([rx, ry], dim=-1).to(torch.int32) * visible[:, None]
-    return Projection(means2d, conics, z, radii, visible, ~finite)
+    depths = torch.where(finite, z_raw, torch.zeros_like(z_raw))  # camera z, also of culled ones
+    return Projection(means2d, conics, depths, radii, visible, ~finite)
 
 
 def _composite_rows(

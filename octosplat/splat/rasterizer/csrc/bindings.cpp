@@ -1,5 +1,6 @@
 // Python bindings of the CPU rasterizer kernel (loaded by octosplat.splat.rasterizer.cpu).
 #include <omp.h>
+#include <torch/extension.h>
 
 #include "rasterizer.h"
 

@@ -48,7 +48,7 @@ void radix_sort_by_key(const float* keys, std::vector<int32_t>& idx) {
   }
 }
 
-// The pixel box of a Gaussian: pixels whose centre lies within radius of the projected centre.
+// The pixel box of a Gaussian: pixels whose centre lies within its radii of the projected centre.
 inline void pixel_box(float mx, float my, int32_t rx, int32_t ry, int64_t width, int64_t height, Splat& s) {
   s.x0 = std::max<int32_t>(0, static_cast<int32_t>(std::ceil(mx - rx - 0.5f)));
   s.x1 = std::min<int32_t>(width - 1, static_cast<int32_t>(std::floor(mx + rx - 0.5f)));
@@ -56,10 +56,10 @@ inline void pixel_box(float mx, float my, int32_t rx, int32_t ry, int64_t width,
   s.y1 = std::min<int32_t>(height - 1, static_cast<int32_t>(std::floor(my + ry - 0.5f)));
 }
 
-// Gathers the per-rank arrays: splats (from the boxes) and channels (features, then depth).
+// Gathers the per-rank arrays: splats with their boxes, and channels (features, then depth).
 void gather_splats(const int32_t* order, int64_t v, const float* m2, const float* con, const float* dep,
-                   const float* op, const float* feat, int64_t d, const int32_t* boxes, std::vector<Splat>& sp,
-                   std::vector<float>& ch) {
+                   const float* op, const float* feat, int64_t d, const int32_t* rad, int64_t W, int64_t H,
+                   std::vector<Splat>& sp, std::vector<float>& ch) {
   sp.resize(v);
   ch.resize(v * (d + 1));
 #pragma omp parallel for schedule(static)
@@ -69,17 +69,166 @@ void gather_splats(const int32_t* order, int64_t v, const float* m2, const float
     g.mx = m2[2 * i], g.my = m2[2 * i + 1];
     g.a = con[3 * i], g.b = con[3 * i + 1], g.c = con[3 * i + 2];
     g.o = op[i];
-    g.x0 = boxes[4 * s], g.x1 = boxes[4 * s + 1], g.y0 = boxes[4 * s + 2], g.y1 = boxes[4 * s + 3];
+    pixel_box(g.mx, g.my, rad[2 * i], rad[2 * i + 1], W, H, g);
     for (int64_t c = 0; c < d; ++c) ch[s * (d + 1) + c] = feat[i * d + c];
     ch[s * (d + 1) + d] = dep[i];
   }
 }
 
+// Bands [b0, b1] a splat's box covers; empty (b1 < b0) when the box holds no pixel centre.
+inline void splat_bands(const Splat& g, int64_t BH, int32_t& b0, int32_t& b1) {
+  b0 = g.y0 / BH;
+  b1 = (g.x0 > g.x1 || g.y0 > g.y1) ? b0 - 1 : g.y1 / BH;
+}
+
+// Per-thread state of one band (row stride W + kLanes, so an eight-lane chunk that starts on a
+// pixel of the image never leaves the buffer).
+struct BandState {
+  std::vector<float> T, acc, total, gaT, g;
+  std::vector<v8f> vf;
+  std::vector<int32_t> last;
+  void resize(int64_t nc, int64_t npix) {
+    if (static_cast<int64_t>(T.size()) < npix) {
+      T.resize(npix), total.resize(npix), gaT.resize(npix), last.resize(npix);
+    }
+    if (static_cast<int64_t>(acc.size()) < nc * npix) acc.resize(nc * npix), g.resize(nc * npix);
+    if (static_cast<int64_t>(vf.size()) < nc) vf.resize(nc);
+  }
+};
+
+const v8f kLaneOffsets = {0.f, 1.f, 2.f, 3.f, 4.f, 5.f, 6.f, 7.f};
+const v8i kLaneIds = {0, 1, 2, 3, 4, 5, 6, 7};
+
+// One chunk of a box row: sigma = 0.5 d^T conic d (d = centre - pixel centre) and the alpha
+// and Gaussian value exp(-sigma). Forward and backward both call this, so the replay sees
+// bit-identical alphas and makes the same skip decisions.
+struct Chunk {
+  v8f dx, sigma, G, alpha;
+};
+static inline Chunk eval_chunk(const Splat& g, float dx0, float dy, const Constants& k) {
+  Chunk c;
+  c.dx = dx0 - kLaneOffsets;
+  c.sigma = 0.5f * (g.a * c.dx * c.dx + g.c * dy * dy) + g.b * c.dx * dy;
+  c.G = exp8(-c.sigma);
+  const v8f oG = g.o * c.G;
+  const v8f amax = splat8(k.max_alpha);
+  c.alpha = oG < amax ? oG : amax;
+  return c;
+}
+
+// Composites the band's Gaussians (depth order) into st.T (negated once a pixel is done),
+// st.acc (nc planes of channel sums) and st.last (rank of the last contributing Gaussian).
+void forward_band(const Splat* sp, const float* ch, int64_t nc, const int32_t* band_start,
+                  const int32_t* band_items, int64_t band, int64_t W, int64_t H, int64_t BH,
+                  const Constants& k, BandState& st) {
+  const int32_t by0 = static_cast<int32_t>(band * BH);
+  const int32_t by1 = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - 1;
+  const int64_t Wp = W + kLanes, npix = (by1 - by0 + 1) * Wp;
+  const int64_t npix_live = (by1 - by0 + 1) * W;
+  st.resize(nc, npix);
+  std::fill(st.T.begin(), st.T.begin() + npix, 1.0f);
+  std::fill(st.acc.begin(), st.acc.begin() + nc * npix, 0.0f);
+  std::fill(st.last.begin(), st.last.begin() + npix, -1);
+  const v8f zero = splat8(0.0f), thr = splat8(k.alpha_threshold), tmin = splat8(k.transmittance_min);
+  int64_t done = 0;
+  for (int32_t e = band_start[band]; e < band_start[band + 1] && done < npix_live; ++e) {
+    const int32_t s = band_items[e];
+    const Splat g = sp[s];
+    const float* f = ch + s * nc;
+    const int32_t ylo = std::max(g.y0, by0), yhi = std::min(g.y1, by1);
+    const v8i rank = splat8i(s);
+    v8i ndone = splat8i(0);
+    for (int32_t y = ylo; y <= yhi; ++y) {
+      const float dy = g.my - (static_cast<float>(y) + 0.5f);
+      for (int32_t x = g.x0; x <= g.x1; x += kLanes) {
+        const int64_t off = (y - by0) * Wp + x;
+        float* Tr = st.T.data() + off;
+        int32_t* lr = st.last.data() + off;
+        const Chunk c = eval_chunk(g, g.mx - (static_cast<float>(x) + 0.5f), dy, k);
+        const v8f Tp = load8(Tr);
+        const v8i ok = (kLaneIds <= splat8i(g.x1 - x)) & (c.sigma >= zero) & (c.alpha >= thr) & (Tp > zero);
+        const v8f nT = Tp * (1.0f - c.alpha);
+        const v8i term = ok & (nT <= tmin);
+        const v8i con = ok & ~term;
+        const v8f w = con ? c.alpha * Tp : zero;
+        store8(Tr, term ? -Tp : (con ? nT : Tp));
+        store8(lr, con ? rank : load8(lr));
+        ndone -= term;  // true lanes are -1
+        for (int64_t ci = 0; ci < nc; ++ci) {
+          float* ar = st.acc.data() + ci * npix + off;
+          store8(ar, load8(ar) + w * f[ci]);
+        }
+      }
+    }
+    done += hsum8(ndone);
+  }
+}
+
+// Replays forward_band front to back and writes each Gaussian's gradient for this band to its
+// slot: (means2d x, y, conic a, b, c, opacity, depth, features...).
+void backward_band(const Splat* sp, const float* ch, int64_t nc, const int32_t* band_start,
+                   const int32_t* band_items, const int32_t* slot_start, int64_t band, int64_t W,
+                   int64_t BH, int32_t rows, int32_t max_last, const Constants& k, BandState& st,
+                   float* slots) {
+  const int32_t by0 = static_cast<int32_t>(band * BH), by1 = by0 + rows - 1;
+  const int64_t Wp = W + kLanes, npix = rows * Wp, d = nc - 1, ng = d + 7;
+  const v8f zero = splat8(0.0f), one = splat8(1.0f), thr = splat8(k.alpha_threshold);
+  const v8f amax = splat8(k.max_alpha);
+  v8f* vf = st.vf.data();
+  for (int32_t e = band_start[band]; e < band_start[band + 1]; ++e) {
+    const int32_t s = band_items[e];
+    if (s > max_last) break;
+    const Splat g = sp[s];
+    const float* f = ch + s * nc;
+    const int32_t ylo = std::max(g.y0, by0), yhi = std::min(g.y1, by1);
+    const v8i rank = splat8i(s);
+    v8f vmx = zero, vmy = zero, va = zero, vb = zero, vc = zero, vo = zero;
+    std::fill(vf, vf + nc, zero);
+    for (int32_t y = ylo; y <= yhi; ++y) {
+      const float dy = g.my - (static_cast<float>(y) + 0.5f);
+      for (int32_t x = g.x0; x <= g.x1; x += kLanes) {
+        const int64_t off = (y - by0) * Wp + x;
+        float* Tr = st.T.data() + off;
+        float* ar = st.acc.data() + off;
+        const Chunk c = eval_chunk(g, g.mx - (static_cast<float>(x) + 0.5f), dy, k);
+        const v8i ok = (kLaneIds <= splat8i(g.x1 - x)) & (c.sigma >= zero) & (c.alpha >= thr) & (rank <= load8(st.last.data() + off));
+        const v8f Tp = load8(Tr);
+        const v8f alpha = ok ? c.alpha : zero;
+        const v8f w = alpha * Tp;
+        v8f gf = zero;  // sum_c g_c f_c at each pixel
+        for (int64_t ci = 0; ci < nc; ++ci) {
+          const v8f gr = load8(st.g.data() + ci * npix + off);
+          gf += gr * f[ci];
+          vf[ci] += w * gr;
+        }
+        const v8f accn = load8(ar) + w * gf;
+        const v8f ra = one / (one - alpha);
+        // d(sum_c g_c C_c)/d alpha: own colour minus what lies behind, plus the silhouette term
+        const v8f v_alpha = Tp * gf - (load8(st.total.data() + off) - accn) * ra + load8(st.gaT.data() + off) * ra;
+        const v8i live = ok & (g.o * c.G <= amax);  // a clamped alpha has no gradient
+        const v8f vs = live ? -v_alpha * alpha : zero;
+        vo += live ? v_alpha * c.G : zero;
+        va += 0.5f * vs * c.dx * c.dx;
+        vb += vs * c.dx * dy;
+        vc += (0.5f * dy * dy) * vs;
+        vmx += vs * (g.a * c.dx + g.b * dy);
+        vmy += vs * (g.b * c.dx + g.c * dy);
+        store8(Tr, Tp * (one - alpha));
+        store8(ar, accn);
+      }
+    }
+    float* out = slots + (slot_start[s] + (band - g.y0 / BH)) * ng;
+    out[0] = hsum8(vmx), out[1] = hsum8(vmy), out[2] = hsum8(va), out[3] = hsum8(vb);
+    out[4] = hsum8(vc), out[5] = hsum8(vo), out[6] = hsum8(vf[d]);
+    for (int64_t ci = 0; ci < d; ++ci) out[7 + ci] = hsum8(vf[ci]);
+  }
+}
+
 }  // namespace
 
-std::vector<torch::Tensor> composite_forward(const torch::Tensor& means2d, const torch::Tensor& conics,
-                                             const torch::Tensor& depths, const torch::Tensor& opacities,
-                                             const torch::Tensor& features, const torch::Tensor& radii,
+std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::Tensor& conics,
+                                             const at::Tensor& depths, const at::Tensor& opacities,
+                                             const at::Tensor& features, const at::Tensor& radii,
                                              int64_t width, int64_t height, int64_t band_height,
                                              const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
@@ -89,55 +238,49 @@ std::vector<torch::Tensor> composite_forward(const torch::Tensor& means2d, const
   const float* dep = depths.data_ptr<float>();
   const int32_t* rad = radii.data_ptr<int32_t>();
 
-  // Visible Gaussians whose box holds a pixel centre, in depth order.
+  // Visible Gaussians in depth order, packed by rank, binned into bands of rows.
   std::vector<int32_t> idx;
-  std::vector<Splat> boxes_tmp(n);
   idx.reserve(n);
-  for (int64_t i = 0; i < n; ++i) {
-    if (rad[2 * i] <= 0) continue;
-    pixel_box(m2[2 * i], m2[2 * i + 1], rad[2 * i], rad[2 * i + 1], W, H, boxes_tmp[i]);
-    if (boxes_tmp[i].x0 > boxes_tmp[i].x1 || boxes_tmp[i].y0 > boxes_tmp[i].y1) continue;
-    idx.push_back(static_cast<int32_t>(i));
-  }
+  for (int64_t i = 0; i < n; ++i)
+    if (rad[2 * i] > 0) idx.push_back(static_cast<int32_t>(i));
   radix_sort_by_key(dep, idx);
   const int64_t v = static_cast<int64_t>(idx.size());
-  auto iopts = means2d.options().dtype(torch::kInt32);
-  auto order = torch::empty({v}, iopts);
-  auto boxes = torch::empty({v, 4}, iopts);
-  auto band_start = torch::zeros({nb + 1}, iopts);
-  auto slot_start = torch::zeros({v + 1}, iopts);
+  auto iopts = means2d.options().dtype(at::kInt);
+  auto order = at::empty({v}, iopts);
+  auto band_start = at::zeros({nb + 1}, iopts);
+  auto slot_start = at::zeros({v + 1}, iopts);
   int32_t* po = order.data_ptr<int32_t>();
-  int32_t* pb = boxes.data_ptr<int32_t>();
   int32_t* pbs = band_start.data_ptr<int32_t>();
   int32_t* pss = slot_start.data_ptr<int32_t>();
+  if (v > 0) std::memcpy(po, idx.data(), v * sizeof(int32_t));
+  std::vector<Splat> sp;
+  std::vector<float> ch;
+  gather_splats(po, v, m2, conics.data_ptr<float>(), dep, opacities.data_ptr<float>(),
+                features.data_ptr<float>(), d, rad, W, H, sp, ch);
   for (int64_t s = 0; s < v; ++s) {
-    const Splat& g = boxes_tmp[idx[s]];
-    po[s] = idx[s];
-    pb[4 * s] = g.x0, pb[4 * s + 1] = g.x1, pb[4 * s + 2] = g.y0, pb[4 * s + 3] = g.y1;
-    const int32_t b0 = g.y0 / BH, b1 = g.y1 / BH;
+    int32_t b0, b1;
+    splat_bands(sp[s], BH, b0, b1);
     for (int32_t b = b0; b <= b1; ++b) ++pbs[b + 1];
-    pss[s + 1] = pss[s] + (b1 - b0 + 1);
+    pss[s + 1] = pss[s] + std::max(0, b1 - b0 + 1);
   }
   for (int64_t b = 0; b < nb; ++b) pbs[b + 1] += pbs[b];
-  auto band_items = torch::empty({static_cast<int64_t>(pbs[nb])}, iopts);
+  auto band_items = at::empty({static_cast<int64_t>(pbs[nb])}, iopts);
   int32_t* pbi = band_items.data_ptr<int32_t>();
   {
     std::vector<int32_t> fill(pbs, pbs + nb);
     for (int64_t s = 0; s < v; ++s) {
-      for (int32_t b = pb[4 * s + 2] / BH; b <= pb[4 * s + 3] / BH; ++b) pbi[fill[b]++] = static_cast<int32_t>(s);
+      int32_t b0, b1;
+      splat_bands(sp[s], BH, b0, b1);
+      for (int32_t b = b0; b <= b1; ++b) pbi[fill[b]++] = static_cast<int32_t>(s);
     }
   }
-  std::vector<Splat> sp;
-  std::vector<float> ch;
-  gather_splats(po, v, m2, conics.data_ptr<float>(), dep, opacities.data_ptr<float>(),
-                features.data_ptr<float>(), d, pb, sp, ch);
 
-  auto fopts = means2d.options().dtype(torch::kFloat32);
-  auto out_features = torch::empty({H, W, d}, fopts);
-  auto out_depth = torch::empty({H, W}, fopts);
-  auto out_alpha = torch::empty({H, W}, fopts);
-  auto final_T = torch::empty({H, W}, fopts);
-  auto last_rank = torch::empty({H, W}, iopts);
+  auto fopts = means2d.options().dtype(at::kFloat);
+  auto out_features = at::empty({H, W, d}, fopts);
+  auto out_depth = at::empty({H, W}, fopts);
+  auto out_alpha = at::empty({H, W}, fopts);
+  auto final_T = at::empty({H, W}, fopts);
+  auto last_rank = at::empty({H, W}, iopts);
   float* pf = out_features.data_ptr<float>();
   float* pd = out_depth.data_ptr<float>();
   float* pa = out_alpha.data_ptr<float>();
@@ -147,77 +290,37 @@ std::vector<torch::Tensor> composite_forward(const torch::Tensor& means2d, const
 
 #pragma omp parallel
   {
-    std::vector<float> T(BH * W), acc(nc * BH * W), wbuf(W);
-    std::vector<int32_t> last(BH * W);
+    BandState st;
 #pragma omp for schedule(dynamic, 1)
     for (int64_t band = 0; band < nb; ++band) {
+      forward_band(sp.data(), ch.data(), nc, pbs, pbi, band, W, H, BH, k, st);
       const int32_t by0 = static_cast<int32_t>(band * BH);
-      const int32_t by1 = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - 1;
-      const int64_t npix = (by1 - by0 + 1) * W;
-      std::fill(T.begin(), T.begin() + npix, 1.0f);
-      std::fill(acc.begin(), acc.begin() + nc * npix, 0.0f);
-      std::fill(last.begin(), last.begin() + npix, -1);
-      int64_t done = 0;
-      for (int32_t e = pbs[band]; e < pbs[band + 1] && done < npix; ++e) {
-        const int32_t s = pbi[e];
-        const Splat g = sp[s];
-        const float* f = ch.data() + s * nc;
-        const int32_t ylo = std::max(g.y0, by0), yhi = std::min(g.y1, by1);
-        const int32_t nx = g.x1 - g.x0 + 1;
-        for (int32_t y = ylo; y <= yhi; ++y) {
-          const int64_t row = (y - by0) * W + g.x0;
-          float* Tr = T.data() + row;
-          int32_t* lr = last.data() + row;
-          float* w = wbuf.data();
-          const float dy = g.my - (static_cast<float>(y) + 0.5f);
-          const float cdy = 0.5f * g.c * dy * dy;
-          int32_t ndone = 0;
-#pragma omp simd reduction(+ : ndone)
-          for (int32_t j = 0; j < nx; ++j) {
-            const float dx = g.mx - (static_cast<float>(g.x0 + j) + 0.5f);
-            const float sigma = 0.5f * g.a * dx * dx + cdy + g.b * dx * dy;
-            const float alpha = std::min(k.max_alpha, g.o * fast_exp_neg(-sigma));
-            const float Tp = Tr[j];
-            const bool ok = sigma >= 0.0f && alpha >= k.alpha_threshold && Tp > 0.0f;
-            const float nT = Tp * (1.0f - alpha);
-            const bool term = ok && nT <= k.transmittance_min;
-            const bool con = ok && !term;
-            w[j] = con ? alpha * Tp : 0.0f;
-            Tr[j] = term ? -Tp : (con ? nT : Tp);
-            lr[j] = con ? s : lr[j];
-            ndone += term ? 1 : 0;
-          }
-          done += ndone;
-          for (int64_t c = 0; c < nc; ++c) {
-            const float fc = f[c];
-            float* ar = acc.data() + c * npix + row;
-#pragma omp simd
-            for (int32_t j = 0; j < nx; ++j) ar[j] += w[j] * fc;
-          }
+      const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
+      const int64_t Wp = W + kLanes, npix = rows * Wp;
+      for (int32_t r = 0; r < rows; ++r) {
+        for (int64_t x = 0; x < W; ++x) {
+          const int64_t p = r * Wp + x, q = (by0 + r) * W + x;
+          const float Tf = std::fabs(st.T[p]);
+          pt[q] = Tf;
+          pa[q] = 1.0f - Tf;
+          pl[q] = st.last[p];
+          pd[q] = st.acc[d * npix + p];
+          float* fo = pf + q * d;
+          for (int64_t c = 0; c < d; ++c) fo[c] = st.acc[c * npix + p];
         }
-      }
-      const int64_t base = by0 * W;
-      for (int64_t p = 0; p < npix; ++p) {
-        const float Tf = std::fabs(T[p]);
-        pt[base + p] = Tf;
-        pa[base + p] = 1.0f - Tf;
-        pl[base + p] = last[p];
-        pd[base + p] = acc[d * npix + p];
-        float* fo = pf + (base + p) * d;
-        for (int64_t c = 0; c < d; ++c) fo[c] = acc[c * npix + p];
       }
     }
   }
-  return {out_features, out_depth, out_alpha, final_T, last_rank, order, band_start, band_items, slot_start, boxes};
+  return {out_features, out_depth, out_alpha, final_T, last_rank, order, band_start, band_items, slot_start};
 }
 
-std::vector<torch::Tensor> composite_backward(
-    const torch::Tensor& means2d, const torch::Tensor& conics, const torch::Tensor& depths,
-    const torch::Tensor& opacities, const torch::Tensor& features, const torch::Tensor& order,
-    const torch::Tensor& band_start, const torch::Tensor& band_items, const torch::Tensor& slot_start,
-    const torch::Tensor& boxes, const torch::Tensor& out_features, const torch::Tensor& out_depth,
-    const torch::Tensor& final_T, const torch::Tensor& last_rank, const torch::Tensor& v_features,
-    const torch::Tensor& v_depth, const torch::Tensor& v_alpha, int64_t width, int64_t height,
+std::vector<at::Tensor> composite_backward(
+    const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& depths,
+    const at::Tensor& opacities, const at::Tensor& features, const at::Tensor& order,
+    const at::Tensor& band_start, const at::Tensor& band_items, const at::Tensor& slot_start,
+    const at::Tensor& radii, const at::Tensor& out_features, const at::Tensor& out_depth,
+    const at::Tensor& final_T, const at::Tensor& last_rank, const at::Tensor& v_features,
+    const at::Tensor& v_depth, const at::Tensor& v_alpha, int64_t width, int64_t height,
     int64_t band_height, const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
   const int64_t n = means2d.size(0), d = features.size(1), W = width, H = height, BH = band_height;
@@ -227,11 +330,11 @@ std::vector<torch::Tensor> composite_backward(
   const int32_t* pbs = band_start.data_ptr<int32_t>();
   const int32_t* pbi = band_items.data_ptr<int32_t>();
   const int32_t* pss = slot_start.data_ptr<int32_t>();
-  const int32_t* pb = boxes.data_ptr<int32_t>();
   std::vector<Splat> sp;
   std::vector<float> ch;
   gather_splats(po, v, means2d.data_ptr<float>(), conics.data_ptr<float>(), depths.data_ptr<float>(),
-                opacities.data_ptr<float>(), features.data_ptr<float>(), d, pb, sp, ch);
+                opacities.data_ptr<float>(), features.data_ptr<float>(), d, radii.data_ptr<int32_t>(), W, H,
+                sp, ch);
   const int64_t nslots = v > 0 ? pss[v] : 0;
   std::vector<float> slots(nslots * ng, 0.0f);
   const float* pof = out_features.data_ptr<float>();
@@ -244,110 +347,47 @@ std::vector<torch::Tensor> composite_backward(
 
 #pragma omp parallel
   {
-    std::vector<float> T(BH * W), acc(BH * W), total(BH * W), gaT(BH * W), g(nc * BH * W);
-    std::vector<int32_t> last(BH * W);
-    std::vector<float> wbuf(W), abuf(W), ebuf(W), gf(W), vf(nc);
+    BandState st;
 #pragma omp for schedule(dynamic, 1)
     for (int64_t band = 0; band < nb; ++band) {
       const int32_t by0 = static_cast<int32_t>(band * BH);
-      const int32_t by1 = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - 1;
-      const int64_t npix = (by1 - by0 + 1) * W, base = by0 * W;
+      const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
+      const int64_t Wp = W + kLanes, npix = rows * Wp;
+      st.resize(nc, npix);
+      // Band state; the padding columns hold zeros (finite) and last rank -1 (no pair).
+      std::fill(st.g.begin(), st.g.begin() + nc * npix, 0.0f);
+      std::fill(st.total.begin(), st.total.begin() + npix, 0.0f);
+      std::fill(st.gaT.begin(), st.gaT.begin() + npix, 0.0f);
+      std::fill(st.acc.begin(), st.acc.begin() + npix, 0.0f);
+      std::fill(st.T.begin(), st.T.begin() + npix, 1.0f);
+      std::fill(st.last.begin(), st.last.begin() + npix, -1);
       int32_t max_last = -1;
-      for (int64_t p = 0; p < npix; ++p) {
-        const int64_t q = base + p;
-        float tot = gvd[q] * pod[q];
-        for (int64_t c = 0; c < d; ++c) {
-          g[c * npix + p] = gvf[q * d + c];
-          tot += gvf[q * d + c] * pof[q * d + c];
+      for (int32_t r = 0; r < rows; ++r) {
+        for (int64_t x = 0; x < W; ++x) {
+          const int64_t p = r * Wp + x, q = (by0 + r) * W + x;
+          float tot = gvd[q] * pod[q];
+          for (int64_t c = 0; c < d; ++c) {
+            st.g[c * npix + p] = gvf[q * d + c];
+            tot += gvf[q * d + c] * pof[q * d + c];
+          }
+          st.g[d * npix + p] = gvd[q];
+          st.total[p] = tot;
+          st.gaT[p] = gva[q] * pt[q];
+          st.last[p] = pl[q];
+          max_last = std::max(max_last, pl[q]);
         }
-        g[d * npix + p] = gvd[q];
-        total[p] = tot;
-        gaT[p] = gva[q] * pt[q];
-        T[p] = 1.0f;
-        acc[p] = 0.0f;
-        last[p] = pl[q];
-        max_last = std::max(max_last, pl[q]);
       }
-      for (int32_t e = pbs[band]; e < pbs[band + 1]; ++e) {
-        const int32_t s = pbi[e];
-        if (s > max_last) break;
-        const Splat gs = sp[s];
-        const float* f = ch.data() + s * nc;
-        const int32_t ylo = std::max(gs.y0, by0), yhi = std::min(gs.y1, by1);
-        const int32_t nx = gs.x1 - gs.x0 + 1;
-        float vmx = 0, vmy = 0, va = 0, vb = 0, vc = 0, vo = 0;
-        std::fill(vf.begin(), vf.end(), 0.0f);
-        for (int32_t y = ylo; y <= yhi; ++y) {
-          const int64_t row = (y - by0) * W + gs.x0;
-          const float dy = gs.my - (static_cast<float>(y) + 0.5f);
-          const float cdy = 0.5f * gs.c * dy * dy;
-          const float* Tr = T.data() + row;
-          const int32_t* lr = last.data() + row;
-          float* w = wbuf.data();
-          float* al = abuf.data();
-          float* ex = ebuf.data();
-          float* gfr = gf.data();
-#pragma omp simd
-          for (int32_t j = 0; j < nx; ++j) {
-            const float dx = gs.mx - (static_cast<float>(gs.x0 + j) + 0.5f);
-            const float sigma = 0.5f * gs.a * dx * dx + cdy + gs.b * dx * dy;
-            const float G = fast_exp_neg(-sigma);
-            const float alpha = std::min(k.max_alpha, gs.o * G);
-            const bool ok = sigma >= 0.0f && alpha >= k.alpha_threshold && s <= lr[j];
-            w[j] = ok ? alpha * Tr[j] : 0.0f;
-            al[j] = ok ? alpha : 0.0f;
-            ex[j] = G;
-            gfr[j] = 0.0f;
-          }
-          for (int64_t c = 0; c < nc; ++c) {
-            const float fc = f[c];
-            const float* gr = g.data() + c * npix + row;
-            float sum = 0.0f;
-#pragma omp simd reduction(+ : sum)
-            for (int32_t j = 0; j < nx; ++j) {
-              gfr[j] += gr[j] * fc;
-              sum += w[j] * gr[j];
-            }
-            vf[c] += sum;
-          }
-          float* Tw = T.data() + row;
-          float* aw = acc.data() + row;
-          const float* tr = total.data() + row;
-          const float* gar = gaT.data() + row;
-#pragma omp simd reduction(+ : vmx, vmy, va, vb, vc, vo)
-          for (int32_t j = 0; j < nx; ++j) {
-            const float alpha = al[j];
-            const bool ok = alpha > 0.0f;
-            const float Tp = Tw[j];
-            const float accn = aw[j] + w[j] * gfr[j];
-            const float ra = 1.0f / (1.0f - alpha);
-            const float v_alpha = Tp * gfr[j] - (tr[j] - accn) * ra + gar[j] * ra;
-            const bool live = ok && gs.o * ex[j] <= k.max_alpha;
-            const float vs = live ? -v_alpha * alpha : 0.0f;
-            vo += live ? v_alpha * ex[j] : 0.0f;
-            const float dx = gs.mx - (static_cast<float>(gs.x0 + j) + 0.5f);
-            va += 0.5f * vs * dx * dx;
-            vb += vs * dx * dy;
-            vc += 0.5f * vs * dy * dy;
-            vmx += vs * (gs.a * dx + gs.b * dy);
-            vmy += vs * (gs.b * dx + gs.c * dy);
-            Tw[j] = ok ? Tp * (1.0f - alpha) : Tp;
-            aw[j] = ok ? accn : aw[j];
-          }
-        }
-        float* out = slots.data() + (pss[s] + (band - gs.y0 / BH)) * ng;
-        out[0] = vmx, out[1] = vmy, out[2] = va, out[3] = vb, out[4] = vc, out[5] = vo, out[6] = vf[d];
-        for (int64_t c = 0; c < d; ++c) out[7 + c] = vf[c];
-      }
+      backward_band(sp.data(), ch.data(), nc, pbs, pbi, pss, band, W, BH, rows, max_last, k, st,
+                    slots.data());
     }
   }
 
-  auto fopts = means2d.options().dtype(torch::kFloat32);
-  auto v_means2d = torch::zeros({n, 2}, fopts);
-  auto v_conics = torch::zeros({n, 3}, fopts);
-  auto v_depths = torch::zeros({n}, fopts);
-  auto v_opac = torch::zeros({n}, fopts);
-  auto v_feat = torch::zeros({n, d}, fopts);
+  auto fopts = means2d.options().dtype(at::kFloat);
+  auto v_means2d = at::zeros({n, 2}, fopts);
+  auto v_conics = at::zeros({n, 3}, fopts);
+  auto v_depths = at::zeros({n}, fopts);
+  auto v_opac = at::zeros({n}, fopts);
+  auto v_feat = at::zeros({n, d}, fopts);
   float* gm = v_means2d.data_ptr<float>();
   float* gc = v_conics.data_ptr<float>();
   float* gd = v_depths.data_ptr<float>();

@@ -24,10 +24,10 @@ struct Camera {
   double lim_xp, lim_xn, lim_yp, lim_yn;  // clamp of x/z, y/z for the Jacobian
 };
 
-Camera make_camera(const torch::Tensor& viewmat, const torch::Tensor& K, int64_t width, int64_t height,
+Camera make_camera(const at::Tensor& viewmat, const at::Tensor& K, int64_t width, int64_t height,
                    double fov_margin) {
-  auto v = viewmat.to(torch::kDouble).contiguous();
-  auto k = K.to(torch::kDouble).contiguous();
+  auto v = viewmat.to(at::kDouble).contiguous();
+  auto k = K.to(at::kDouble).contiguous();
   const double* pv = v.data_ptr<double>();
   const double* pk = k.data_ptr<double>();
   Camera cam{};
@@ -124,21 +124,21 @@ bool finite_params(const float* m, const float* s, const float* q, float o) {
 
 }  // namespace
 
-std::vector<torch::Tensor> project_forward(const torch::Tensor& means, const torch::Tensor& scales,
-                                           const torch::Tensor& quats, const torch::Tensor& opacities,
-                                           const torch::Tensor& viewmat, const torch::Tensor& K,
+std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tensor& scales,
+                                           const at::Tensor& quats, const at::Tensor& opacities,
+                                           const at::Tensor& viewmat, const at::Tensor& K,
                                            int64_t width, int64_t height, double near, double far,
                                            const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
   const int64_t n = means.size(0);
-  const bool has_q = quats.numel() > 0;
+  const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
-  auto fopts = means.options().dtype(torch::kFloat32);
-  auto means2d = torch::zeros({n, 2}, fopts);
-  auto conics = torch::zeros({n, 3}, fopts);
-  auto depths = torch::zeros({n}, fopts);
-  auto radii = torch::zeros({n, 2}, fopts.dtype(torch::kInt32));
-  auto invalid = torch::zeros({n}, fopts.dtype(torch::kBool));
+  auto fopts = means.options().dtype(at::kFloat);
+  auto means2d = at::zeros({n, 2}, fopts);
+  auto conics = at::zeros({n, 3}, fopts);
+  auto depths = at::zeros({n}, fopts);
+  auto radii = at::zeros({n, 2}, fopts.dtype(at::kInt));
+  auto invalid = at::zeros({n}, fopts.dtype(at::kBool));
   const float* pm = means.data_ptr<float>();
   const float* ps = scales.data_ptr<float>();
   const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
@@ -185,20 +185,20 @@ std::vector<torch::Tensor> project_forward(const torch::Tensor& means, const tor
   return {means2d, conics, depths, radii, invalid};
 }
 
-std::vector<torch::Tensor> project_backward(const torch::Tensor& means, const torch::Tensor& scales,
-                                            const torch::Tensor& quats, const torch::Tensor& viewmat,
-                                            const torch::Tensor& K, int64_t width, int64_t height,
-                                            const torch::Tensor& radii, const torch::Tensor& conics,
-                                            const torch::Tensor& v_means2d, const torch::Tensor& v_conics,
-                                            const torch::Tensor& v_depths,
+std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tensor& scales,
+                                            const at::Tensor& quats, const at::Tensor& viewmat,
+                                            const at::Tensor& K, int64_t width, int64_t height,
+                                            const at::Tensor& radii, const at::Tensor& conics,
+                                            const at::Tensor& v_means2d, const at::Tensor& v_conics,
+                                            const at::Tensor& v_depths,
                                             const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
   const int64_t n = means.size(0);
-  const bool has_q = quats.numel() > 0;
+  const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
-  auto v_means = torch::zeros({n, 3}, means.options());
-  auto v_scales = torch::zeros({n, 3}, means.options());
-  auto v_quats = has_q ? torch::zeros({n, 4}, means.options()) : torch::Tensor();
+  auto v_means = at::zeros({n, 3}, means.options());
+  auto v_scales = at::zeros({n, 3}, means.options());
+  auto v_quats = has_q ? at::zeros({n, 4}, means.options()) : at::Tensor();
   const float* pm = means.data_ptr<float>();
   const float* ps = scales.data_ptr<float>();
   const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
