@@ -8,11 +8,14 @@ Obstacles, and how the first views get through an unknown world:
     * occupied voxels always count: a sphere (``camera_radius`` for the camera centre,
       ``link_radius`` for the other points) touching one collides;
     * unknown voxels count only within ``unknown_margin`` of an occupied voxel, where unseen
-      leaves and stems of an observed plant may hide, and never within ``free_radius`` of the
-      current camera centre, where the camera physically is. Before anything is observed, no
-      unknown voxel lies near an occupied one, so the bootstrap views pass; once a plant is seen,
-      its unobserved inside blocks motion. Set ``unknown_margin`` large to treat every unknown
-      voxel outside the camera's sphere as an obstacle.
+      leaves and stems of an observed plant may hide. Before anything is observed no unknown
+      voxel lies near an occupied one, so the bootstrap views pass; once a plant is seen, its
+      unobserved inside blocks motion. Set ``unknown_margin`` large to treat every unknown voxel
+      as an obstacle;
+    * the space the arm occupies now is free whatever the map says: within ``free_radius`` of
+      any checked point of the current configuration nothing collides. The arm is there, so
+      what the map puts there is foliage it already touches or noise; without this a camera
+      resting against a leaf would block every motion, including the way out.
 The map is only read; nothing here scores or orders viewpoints.
 """
 
@@ -58,7 +61,9 @@ class CollisionConfig(PluginConfig):
         description="Unknown space is an obstacle within this distance of occupied voxels, metres.",
     )
     free_radius: float = Field(
-        0.15, ge=0, description="Unknown space within this distance of the current camera is free, metres."
+        0.15,
+        ge=0,
+        description="Space within this distance of the arm's current checked points is free, metres.",
     )
 
 
@@ -80,13 +85,13 @@ class FilterStats:
 
 
 class CollisionChecker:
-    """Collision queries for one planning step: a fixed map, base pose and current camera.
+    """Collision queries for one planning step: a fixed map, base pose and arm configuration.
 
     Args:
         occupancy: the occupancy map (read only).
         arm: the arm model.
         T_world_base: [4, 4] pose of the mobile base for this step.
-        current_camera: [3] current camera centre in world coordinates (None: no free sphere).
+        current_joints: [6] the arm's configuration now (None: no space counts as the arm's).
         config: the filtering config.
     """
 
@@ -95,14 +100,19 @@ class CollisionChecker:
         occupancy: OccupancyMap,
         arm: ArmModel,
         T_world_base: np.ndarray,
-        current_camera: np.ndarray | None,
+        current_joints: np.ndarray | None,
         config: CollisionConfig | None = None,
     ) -> None:
         self.occupancy = occupancy
         self.arm = arm
         self.config = config or CollisionConfig()
         self.T_world_arm = np.asarray(T_world_base, dtype=np.float64) @ arm.T_base_arm
-        self.current_camera = None if current_camera is None else np.asarray(current_camera, dtype=np.float64)
+        self._here = None
+        if current_joints is not None:
+            frames = self.T_world_arm[None, None] @ arm.frame_poses(
+                np.asarray(current_joints, dtype=np.float64)
+            )
+            self._here = cKDTree(arm.collision_points(frames)[0])
         occupied = np.asarray(occupancy.occupied_points(), dtype=np.float64).reshape(-1, 3)
         self._occupied = cKDTree(occupied) if len(occupied) else None
         self._half = 0.5 * float(occupancy.resolution)
@@ -139,10 +149,11 @@ class CollisionChecker:
         """[M] bool for world points [M, 3] with sphere radii [M] (or one radius), metres."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(points),))
-        hit = self._touch_occupied(points, radius)
-        maybe = ~hit & self._near_occupied(points, radius)
-        if self.current_camera is not None:
-            maybe &= np.linalg.norm(points - self.current_camera, axis=1) > self.config.free_radius
+        away = np.ones(len(points), dtype=bool)
+        if self._here is not None and len(points):
+            away = self._here.query(points, k=1)[0] > self.config.free_radius
+        hit = away & self._touch_occupied(points, radius)
+        maybe = away & ~hit & self._near_occupied(points, radius)
         for r in np.unique(radius[maybe]):
             sel = np.flatnonzero(maybe & (radius == r))
             hit[sel] = np.asarray(self.occupancy.collides(points[sel], float(r)), dtype=bool)
@@ -154,7 +165,7 @@ class CollisionChecker:
         q = np.asarray(q, dtype=np.float64).reshape(-1, 6)
         if len(q) == 0:
             return np.zeros(0, dtype=bool)
-        frames = self.arm.frame_poses(q, precise=False).astype(np.float64)
+        frames = self.arm.frame_poses(q)
         bad = ~self.arm.self_collision_free(frames)
         world = self.T_world_arm[None, None] @ frames
         pts = self.arm.collision_points(world)[:, self._rows]

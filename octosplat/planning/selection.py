@@ -220,7 +220,7 @@ def plan_step(
     lap("reachability")
 
     # 3. collision filter
-    checker = CollisionChecker(occupancy, table.model, T_world_base, current.position, config.collision)
+    checker = CollisionChecker(occupancy, table.model, T_world_base, current.joints, config.collision)
     free, stats = checker.filter(reachable, current.joints)
     counts["collision_free"] = len(free)
     counts["dropped_pose"], counts["dropped_path"] = stats.dropped_pose, stats.dropped_path

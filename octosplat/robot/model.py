@@ -1,7 +1,10 @@
 """Forward kinematics of the arm and its tip camera, with a simple self-collision rule.
 
-Kinematics come from pytorch-kinematics on the checked URDF (:mod:`octosplat.robot.urdf`).
-Poses are in the arm base frame (``link_base``) unless a name says ``world``; the chain is
+Two implementations of the same chain from the checked URDF (:mod:`octosplat.robot.urdf`):
+pytorch-kinematics, which evaluates the big FK-table grids, and a float64 numpy product of the
+joint transforms, which answers the small batches of planning (tens of times faster there, and
+free of torch's thread pool); the tests hold them to each other. Poses are in the arm base
+frame (``link_base``) unless a name says ``world``; the chain is
 ``T_world_cam = T_world_base @ T_base_arm @ FK(q) @ T_flange_cam``. No planning happens here.
 """
 
@@ -41,6 +44,20 @@ def pose_matrix(xyz: np.ndarray, rpy: np.ndarray) -> np.ndarray:
     T[:3, :3] = rpy_matrix(rpy)
     T[:3, 3] = np.asarray(xyz, dtype=np.float64)
     return T
+
+
+def _axis_rotations(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """[N, 4, 4] rotations by ``angles`` [N] (radians) about the unit ``axis`` [3] (Rodrigues)."""
+    c, s = np.cos(angles), np.sin(angles)
+    R = np.zeros((len(angles), 4, 4))
+    R[:, 3, 3] = 1.0
+    if axis[0] == 0.0 and axis[1] == 0.0:  # about +-z, the usual case
+        sz = s * np.sign(axis[2])
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -sz, sz, c, 1.0
+        return R
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    R[:, :3, :3] = np.eye(3) + s[:, None, None] * K + (1.0 - c)[:, None, None] * (K @ K)
+    return R
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -86,6 +103,8 @@ class ArmModel:
             raise RobotModelError(
                 f"{self.urdf.path}: (joint order)", chain.get_joint_parameter_names(), str(self.joint_names)
             )
+        self._offsets = [pose_matrix(j.xyz, j.rpy) for j in self.urdf.joints]
+        self._axes = [np.asarray(j.axis) if j.type == "revolute" else None for j in self.urdf.joints]
         self.lower = np.array([j.lower for j in actuated])
         self.upper = np.array([j.upper for j in actuated])
         self._chain64 = chain.to(dtype=torch.float64)
@@ -133,16 +152,32 @@ class ArmModel:
             raise ValidationError("joints", "non-finite values", "finite radians")
         return q
 
-    def frame_poses(self, q: np.ndarray, precise: bool = True) -> np.ndarray:
-        """Poses of every chain frame in the arm base frame.
+    def frame_poses(self, q: np.ndarray) -> np.ndarray:
+        """Poses of every chain frame in the arm base frame (float64 numpy chain).
 
         Args:
             q: [N, 6] joint angles in radians (a single [6] configuration is accepted).
-            precise: float64 kinematics (else float32, about 1e-7 m, for large tables).
 
         Returns:
-            [F, N, 4, 4] float64 (or float32), frames in chain order from ``base_link``.
+            [F, N, 4, 4] float64, frames in chain order from ``base_link`` (the base, then the
+            child link of every joint on the chain).
         """
+        q = self._check_joints(q)
+        n = len(q)
+        T = np.broadcast_to(np.eye(4), (n, 4, 4))
+        out = [T]
+        k = 0
+        for offset, axis in zip(self._offsets, self._axes):
+            T = T @ offset
+            if axis is not None:
+                T = T @ _axis_rotations(axis, q[:, k])
+                k += 1
+            out.append(T)
+        return np.stack(out)
+
+    def frame_poses_torch(self, q: np.ndarray, precise: bool = False) -> np.ndarray:
+        """Like :meth:`frame_poses`, by pytorch-kinematics (float32 unless ``precise``; the
+        library reads URDF origins in float32, so either agrees with the numpy chain to ~1e-7)."""
         q = self._check_joints(q)
         chain = self._chain64 if precise else self._chain32
         dtype = torch.float64 if precise else torch.float32
@@ -170,12 +205,7 @@ class ArmModel:
             T_joint6: [N, 4, 4] pose of joint 6's child link at joint 6 = 0 (from :meth:`frame_poses`).
             q6: [N] joint-6 angles, radians.
         """
-        a = self.axis6
-        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-        q6 = np.asarray(q6, dtype=np.float64).reshape(-1)
-        R = np.eye(3) + np.sin(q6)[:, None, None] * K + (1.0 - np.cos(q6))[:, None, None] * (K @ K)
-        rot = np.tile(np.eye(4), (len(q6), 1, 1))
-        rot[:, :3, :3] = R
+        rot = _axis_rotations(self.axis6, np.asarray(q6, dtype=np.float64).reshape(-1))
         return np.asarray(T_joint6, dtype=np.float64) @ rot @ self.T_joint6_cam
 
     def roll_to_match(self, T_joint6: np.ndarray, x_axis: np.ndarray) -> np.ndarray:

@@ -221,7 +221,7 @@ class ReachabilityTable:
         q[:, 1:5] = rest
         valid0, pos, dirs = [], [], []
         for s in range(0, len(q), _CHUNK):
-            frames = model.frame_poses(q[s : s + _CHUNK], precise=False)
+            frames = model.frame_poses_torch(q[s : s + _CHUNK])
             cam = frames[model.frame_index["flange"]] @ model.T_flange_cam.astype(np.float32)
             valid0.append(model.self_collision_free(frames))
             pos.append(model.axis_point(cam).astype(np.float32))
@@ -240,7 +240,7 @@ class ReachabilityTable:
             qi[:, 0] = q1
             valid[i1] = np.concatenate(
                 [
-                    model.self_collision_free(model.frame_poses(qi[s : s + _CHUNK], precise=False))
+                    model.self_collision_free(model.frame_poses_torch(qi[s : s + _CHUNK]))
                     for s in range(0, len(qi), _CHUNK)
                 ]
             )

@@ -34,6 +34,8 @@ class JointSpec:
         lower: lower limit (radians or metres; -inf for continuous joints).
         upper: upper limit (+inf for continuous joints).
         axis: unit joint axis in the child link's frame (x for fixed joints).
+        xyz: origin translation, parent to child link at zero motion, metres.
+        rpy: origin rotation, roll-pitch-yaw radians (``Rz(yaw) @ Ry(pitch) @ Rx(roll)``).
     """
 
     name: str
@@ -43,6 +45,8 @@ class JointSpec:
     lower: float
     upper: float
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    xyz: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -94,8 +98,8 @@ def _joint(path: Path, el: ET.Element, links: set[str]) -> JointSpec:
             raise RobotModelError(f"{path}: {tag}/{end}@link", link, "a link declared in the file")
         ends[end] = link
     origin = el.find("origin")
-    _floats(path, f"{tag}/origin@xyz", None if origin is None else origin.get("xyz"), 3, "0 0 0")
-    _floats(path, f"{tag}/origin@rpy", None if origin is None else origin.get("rpy"), 3, "0 0 0")
+    xyz = _floats(path, f"{tag}/origin@xyz", None if origin is None else origin.get("xyz"), 3, "0 0 0")
+    rpy = _floats(path, f"{tag}/origin@rpy", None if origin is None else origin.get("rpy"), 3, "0 0 0")
     lower, upper = -np.inf, np.inf
     axis = np.array([1.0, 0.0, 0.0])
     if jtype in ACTUATED:
@@ -113,7 +117,17 @@ def _joint(path: Path, el: ET.Element, links: set[str]) -> JointSpec:
             raise RobotModelError(f"{path}: {tag}/limit", f"lower {lo} >= upper {hi}", "lower < upper")
         lower, upper = float(lo), float(hi)
     unit = tuple(float(a) for a in axis / np.linalg.norm(axis))
-    return JointSpec(name, jtype, ends["parent"], ends["child"], lower, upper, unit)
+    return JointSpec(
+        name,
+        jtype,
+        ends["parent"],
+        ends["child"],
+        lower,
+        upper,
+        unit,
+        tuple(xyz.tolist()),
+        tuple(rpy.tolist()),
+    )
 
 
 def read_urdf(path: str | Path, base_link: str, flange_link: str) -> UrdfChain:

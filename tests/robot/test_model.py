@@ -44,7 +44,7 @@ def arm() -> ArmModel:
 def test_zero_pose_flange_below_elbow_tool_down(arm):
     T = arm.flange_pose(np.zeros(6))[0]
     np.testing.assert_allclose(T[:3, 3], [0.087, 0.0, 0.1536], atol=1e-4)
-    np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-6)
+    np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-12)
 
 
 def test_joint1_turns_the_zero_pose_about_the_base_axis(arm):
@@ -81,7 +81,26 @@ def test_urdf_chain_matches_the_dh_model(arm):
     q = rng.uniform(arm.lower, arm.upper, (100, 6))
     T = arm.flange_pose(q)
     ref = np.stack([mdh_flange(qi) for qi in q])
-    assert np.abs(T - ref).max() < 1e-6  # the kinematics library parses URDF origins in float32
+    assert np.abs(T - ref).max() < 1e-12
+
+
+def test_numpy_chain_matches_pytorch_kinematics(arm, tmp_path):
+    rng = np.random.default_rng(3)
+    q = rng.uniform(arm.lower, arm.upper, (200, 6))
+    fast = arm.frame_poses(q)
+    assert fast.shape == (8, 200, 4, 4)
+    assert np.abs(fast - arm.frame_poses_torch(q, precise=True)).max() < 1e-6
+    assert np.abs(fast - arm.frame_poses_torch(q)).max() < 1e-5
+    # joint axes off z and reversed take the general rotation path
+    text = PACKAGED_URDF.read_text()
+    j2, j4 = text.index('<joint name="joint2"'), text.index('<joint name="joint4"')
+    text = text[:j4] + text[j4:].replace('<axis xyz="0 0 1"/>', '<axis xyz="0.6 0 0.8"/>', 1)
+    text = text[:j2] + text[j2:].replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 -1"/>', 1)
+    path = tmp_path / "axes.urdf"
+    path.write_text(text)
+    other = ArmModel(RobotConfig(urdf=str(path)))
+    assert np.abs(other.frame_poses(q) - other.frame_poses_torch(q, precise=True)).max() < 1e-6
+    assert np.abs(other.frame_poses(q) - fast).max() > 0.01  # the axes did change the chain
 
 
 def test_camera_pose_applies_hand_eye_and_mounting():

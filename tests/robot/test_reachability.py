@@ -166,7 +166,7 @@ def test_joint1_off_the_base_axis_uses_per_value_validity(tmp_path):
     tab = ReachabilityTable.build(arm)
     rows = np.arange(tab.valid.size)
     q = tab.joints(rows)
-    expect = arm.self_collision_free(arm.frame_poses(q, precise=False))
+    expect = arm.self_collision_free(arm.frame_poses_torch(q))  # the table was built in float32
     np.testing.assert_array_equal(tab.valid.ravel(), expect)
     assert len({row.tobytes() for row in tab.valid}) > 1
     pick = rows[expect][::101][:30]
