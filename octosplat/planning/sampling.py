@@ -14,7 +14,6 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from octosplat.core.geometry import look_at
 from octosplat.core.interfaces import PluginConfig
 from octosplat.core.types import Target, Viewpoint
 from octosplat.planning.filtering import CollisionConfig
@@ -123,16 +122,36 @@ def sphere_directions(config: SamplerConfig) -> np.ndarray:
     return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1).reshape(-1, 3)
 
 
+def look_at_many(eyes: np.ndarray, targets: np.ndarray, up: np.ndarray | None = None) -> np.ndarray:
+    """[N, 4, 4] camera poses at ``eyes`` [N, 3] looking at ``targets`` [N, 3]: the vectorised
+    :func:`octosplat.core.geometry.look_at` (OpenCV axes, image up towards ``up``, default +z)."""
+    eyes = np.asarray(eyes, dtype=np.float64).reshape(-1, 3)
+    z = np.asarray(targets, dtype=np.float64).reshape(-1, 3) - eyes
+    norm = np.linalg.norm(z, axis=1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("look_at_many: an eye coincides with its target")
+    z /= norm
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
+    x = np.cross(z, up)
+    # looking along up: any perpendicular axis, as look_at picks it
+    for fallback in (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])):
+        bad = np.linalg.norm(x, axis=1) < 1e-6
+        x[bad] = np.cross(z[bad], fallback)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    T = np.tile(np.eye(4), (len(eyes), 1, 1))
+    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2], T[:, :3, 3] = x, np.cross(z, x), z, eyes
+    return T
+
+
 def sphere_viewpoints(
     center: np.ndarray, radius: float, config: SamplerConfig, kind: str, target_id: int | None
 ) -> list[Viewpoint]:
     """Viewpoints on a sphere of ``radius`` (m) about ``center`` [3], each looking at it with the
     image upright (camera -y towards world +z as far as the view allows)."""
     center = np.asarray(center, dtype=np.float64)
-    return [
-        Viewpoint(look_at(center + radius * d, center), kind=kind, target_id=target_id)
-        for d in sphere_directions(config)
-    ]
+    eyes = center + radius * sphere_directions(config)
+    poses = look_at_many(eyes, np.broadcast_to(center, eyes.shape))
+    return [Viewpoint(T, kind=kind, target_id=target_id) for T in poses]
 
 
 def exploitation_viewpoints(
@@ -204,10 +223,9 @@ def bootstrap_viewpoints(
     y_row = side * 0.5 * config.row_spacing
     y_cam = y_row - side * config.bootstrap_distance
     T = np.asarray(T_world_base, dtype=np.float64)
-    out = []
-    for z in zs:
-        for x in xs:
-            eye = T[:3, :3] @ np.array([x, y_cam, z]) + T[:3, 3]
-            at = T[:3, :3] @ np.array([x, y_row, z]) + T[:3, 3]
-            out.append(Viewpoint(look_at(eye, at, up=T[:3, 2]), kind="bootstrap", T_world_base=T.copy()))
-    return out
+    Z, X = np.meshgrid(zs, xs, indexing="ij")
+    local = np.stack([X.ravel(), np.full(X.size, y_cam), Z.ravel()], axis=1)
+    eyes = local @ T[:3, :3].T + T[:3, 3]
+    ats = eyes + T[:3, :3] @ np.array([0.0, y_row - y_cam, 0.0])
+    poses = look_at_many(eyes, ats, up=T[:3, 2])
+    return [Viewpoint(P, kind="bootstrap", T_world_base=T.copy()) for P in poses]

@@ -207,9 +207,10 @@ def plan_step(
     # 2. reachability
     reachable, pr = table.project_viewpoints(sampled, T_world_base, current.joints)
     reachable = _dedupe(reachable, pr.table_index[pr.ok], pr.position_error[pr.ok])
-    for i in range(len(targets)):
-        mine = np.array([vp.kind == "exploitation" and vp.target_id == i for vp in sampled], dtype=bool)
-        if mine.any() and not pr.ok[mine].any():
+    fruit_of = np.array([vp.target_id if vp.kind == "exploitation" else -1 for vp in sampled], dtype=np.int64)
+    for i in np.unique(fruit_of[fruit_of >= 0]):
+        mine = fruit_of == i
+        if not pr.ok[mine].any():
             log.info(
                 "target %d: no reachable viewpoint within tolerance (closest %.2f m, %.0f deg off)",
                 i,

@@ -8,6 +8,7 @@ import numpy as np
 import pydantic
 import pytest
 
+from octosplat.core.geometry import look_at
 from octosplat.core.types import Target
 from octosplat.planning.sampling import (
     SamplerConfig,
@@ -15,6 +16,7 @@ from octosplat.planning.sampling import (
     bootstrap_viewpoints,
     exploitation_viewpoints,
     frontier_targets,
+    look_at_many,
     sphere_viewpoints,
 )
 from octosplat.robot.model import pose_matrix
@@ -39,6 +41,18 @@ def test_sphere_has_distinct_azimuths_and_elevations_all_looking_at_the_target()
         np.testing.assert_allclose(vp.direction, to_target, atol=1e-12)
         assert -vp.T_world_cam[2, 1] > 0  # image up points upwards
         assert vp.kind == "exploitation" and vp.target_id == 7
+
+
+def test_vectorised_look_at_matches_the_core_one():
+    rng = np.random.default_rng(0)
+    eyes = rng.normal(size=(50, 3))
+    ats = rng.normal(size=(50, 3))
+    ats[:3] = eyes[:3] + [[0, 0, 1], [0, 0, -2], [1e-9, 0, 1]]  # straight up and down
+    many = look_at_many(eyes, ats)
+    for i in range(50):
+        np.testing.assert_allclose(many[i], look_at(eyes[i], ats[i]), atol=1e-9)
+    with pytest.raises(ValueError):
+        look_at_many(eyes[:1], eyes[:1])
 
 
 def test_target_outside_the_workspace_gets_no_candidates_and_a_reason(caplog):
