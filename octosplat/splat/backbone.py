@@ -217,6 +217,7 @@ class GaussianBackbone(SplatBackbone):
         self._rng = np.random.default_rng(seed)
         self._window: list[int] = []
         self._order: list[int] = []
+        self._targets: dict[int, MappingTargets] = {}
         self._view_iteration = 0
         self.mixins: list[BackboneMixin] = build_mixins(config.mixins, self.context)
         for mixin in self.mixins:
@@ -311,6 +312,7 @@ class GaussianBackbone(SplatBackbone):
         added = self._add_gaussians(len(self.keyframes) - 1)
         self._window = mapping_window(self.keyframes, self.config.keyframe_window, self._rng)
         self._order = []
+        self._targets = {}
         self._view_iteration = 0
         self.stats.frames += 1
         self.stats.added += added
@@ -333,7 +335,7 @@ class GaussianBackbone(SplatBackbone):
             if not self._order:
                 self._order = iteration_order(self._window, self._rng)
             index = self._order.pop(0)
-            values = self._mapping_step(self.keyframes[index])
+            values = self._mapping_step(index)
             if values is None:
                 skipped += 1
             else:
@@ -387,17 +389,22 @@ class GaussianBackbone(SplatBackbone):
         return removed
 
     # ------------------------------------------------------------------ the loop
-    def mapping_targets(self, keyframe: Keyframe) -> MappingTargets:
-        """The keyframe's targets on the device, semantics in the backbone's encoding."""
-        targets = keyframe.targets(self.device)
-        targets.semantics = self.semantic_target(targets)
+    def mapping_targets(self, index: int) -> MappingTargets:
+        """Keyframe ``index``'s targets on the device, semantics in the backbone's encoding
+        (cached for the keyframes of the current window)."""
+        targets = self._targets.get(index)
+        if targets is None:
+            targets = self.keyframes[index].targets(self.device)
+            targets.semantics = self.semantic_target(targets)
+            self._targets[index] = targets
         return targets
 
-    def _mapping_step(self, keyframe: Keyframe) -> dict[str, float] | None:
-        """One render + loss + backward + Adam step; None when the step was skipped."""
+    def _mapping_step(self, index: int) -> dict[str, float] | None:
+        """One render + loss + backward + Adam step on keyframe ``index``; None when skipped."""
         if self.num_gaussians == 0:
             return None
-        targets = self.mapping_targets(keyframe)
+        keyframe = self.keyframes[index]
+        targets = self.mapping_targets(index)
         view = self.render_view(keyframe.camera)
         terms = self.loss_terms(targets)
         for mixin in self.mixins:
@@ -515,6 +522,7 @@ class GaussianBackbone(SplatBackbone):
         self._window = [int(i) for i in state["window"]]
         self._order = [int(i) for i in state["order"]]
         self._view_iteration = int(state["view_iteration"])
+        self._targets = {}
         radius = state["scene_radius"]
         self.scene_radius = None if radius is None else float(radius)
         self.stats = MappingStats(**{k: int(v) for k, v in state["stats"].items()})

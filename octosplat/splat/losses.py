@@ -9,7 +9,9 @@ away. So ``l1(pred, target, mask=F)`` is the mean error over the pixels of F, an
 (uniformly low confidence lowers the loss, as the paper's semantic term intends).
 
 SSIM is the 3DGS / SplaTAM form: 11x11 Gaussian window with sigma 1.5, C1 = 0.01^2,
-C2 = 0.03^2, zero padding (the window sees zeros beyond the border), computed per channel.
+C2 = 0.03^2, zero padding (the window sees zeros beyond the border), computed per channel. On
+the CPU it runs as a compiled kernel with an analytic backward (``csrc/ssim.cpp``, built on
+first use); the PyTorch autograd version beside it is the reference it is tested against.
 With a mask, both images are multiplied by the mask first (pixels outside it cannot influence
 the result) and the SSIM map is averaged over the masked pixels only.
 """
@@ -17,6 +19,8 @@ the result) and the SSIM map is averaged over the masked pixels only.
 from __future__ import annotations
 
 import functools
+import logging
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -24,6 +28,12 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.core.native import load_extension
+
+log = logging.getLogger(__name__)
+
+CSRC = Path(__file__).parent / "csrc"
+_KERNEL_ERROR: str | None = None
 
 SSIM_WINDOW = 11
 SSIM_SIGMA = 1.5
@@ -132,15 +142,79 @@ def _blur(x: Tensor, window: Tensor) -> Tensor:
     return _GaussianBlur.apply(x, window)
 
 
+def _ssim_kernel() -> Any:
+    """The compiled SSIM extension, or None (logged once) when it cannot be built here."""
+    global _KERNEL_ERROR
+    if _KERNEL_ERROR is not None:
+        return None
+    try:
+        return load_extension("octosplat_ssim", [CSRC / "ssim.cpp"])
+    except RuntimeError as e:
+        _KERNEL_ERROR = str(e)
+        log.warning("the compiled SSIM kernel is unavailable, using the PyTorch reference: %s", e)
+        return None
+
+
+class _FusedSSIM(torch.autograd.Function):
+    """SSIM map of [C, H, W] float32 CPU images with the compiled forward and analytic backward
+    (gradient with respect to the prediction only)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, y: Tensor, window: Tensor) -> Tensor:
+        kernel = _ssim_kernel()
+        ssim, moments = kernel.ssim_forward(x, y, window, SSIM_C1, SSIM_C2)
+        ctx.save_for_backward(x, y, moments, window)
+        return ssim
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None]:
+        x, y, moments, window = ctx.saved_tensors
+        dx = _ssim_kernel().ssim_backward(grad.contiguous(), x, y, moments, window, SSIM_C1, SSIM_C2)
+        return dx, None, None
+
+
+def _use_kernel(pred: Tensor, target: Tensor, backend: str) -> bool:
+    if backend not in ("auto", "cpu", "reference"):
+        raise ValidationError("backend", backend, "'auto', 'cpu' or 'reference'")
+    if backend == "reference":
+        return False
+    fits = pred.device.type == "cpu" and pred.dtype == torch.float32 and not target.requires_grad
+    if backend == "cpu" and not fits:
+        raise ValidationError("backend", "cpu", "float32 CPU images and a target without gradient")
+    if not fits:
+        return False
+    if _ssim_kernel() is None:
+        if backend == "cpu":
+            raise RuntimeError(f"the compiled SSIM kernel is unavailable: {_KERNEL_ERROR}")
+        return False
+    return True
+
+
 def ssim_map(
-    pred: Tensor, target: Tensor, window_size: int = SSIM_WINDOW, sigma: float = SSIM_SIGMA
+    pred: Tensor,
+    target: Tensor,
+    window_size: int = SSIM_WINDOW,
+    sigma: float = SSIM_SIGMA,
+    backend: str = "auto",
 ) -> Tensor:
-    """Per-pixel SSIM [H, W, C] of two images [H, W, C] (or [H, W] -> [H, W, 1])."""
+    """Per-pixel SSIM [H, W, C] of two images [H, W, C] (or [H, W] -> [H, W, 1]).
+
+    Args:
+        pred: the prediction (gradients flow into it).
+        target: the reference image.
+        window_size: Gaussian window length (odd).
+        sigma: Gaussian window standard deviation, pixels.
+        backend: ``"auto"`` (the compiled CPU kernel for float32 CPU images whose target needs no
+            gradient, else PyTorch), ``"cpu"`` (the kernel, or an error) or ``"reference"``
+            (PyTorch autograd; the specification the kernel is tested against).
+    """
     pred, target = _check_pair(pred, target)
     c = pred.shape[-1]
     window = _window_1d(window_size, sigma, pred.dtype, str(pred.device))
     x = pred.permute(2, 0, 1)
     y = target.permute(2, 0, 1)
+    if _use_kernel(pred, target, backend):
+        return _FusedSSIM.apply(x.contiguous(), y.contiguous(), window).permute(1, 2, 0)
     stats = _blur(torch.cat([x, y, x * x, y * y, x * y]), window)
     mu_x, mu_y, xx, yy, xy = stats.split(c)
     mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y

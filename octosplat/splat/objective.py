@@ -52,6 +52,8 @@ class RenderedView:
 class MappingTargets:
     """What a keyframe supervises, on the mapping device, at the mapping resolution.
 
+    The backbone caches these between steps: hooks read them and never modify them in place.
+
     Attributes:
         rgb: [H, W, 3] float32 colour in [0, 1].
         depth: [H, W] float32 metres; 0 where there is no measurement within ``max_range``.

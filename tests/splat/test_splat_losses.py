@@ -41,6 +41,32 @@ def test_ssim_map_matches_the_2d_window_definition() -> None:
     assert torch.allclose(losses.ssim_map(x, y), _ssim_2d_reference(x, y), atol=1e-10)
 
 
+@pytest.mark.parametrize("shape", [(24, 32, 3), (5, 7, 1), (13, 40, 2), (31, 9, 3)])
+def test_compiled_ssim_matches_the_reference_in_values_and_gradients(shape) -> None:
+    x, y = _images(*shape)
+    x.requires_grad_(True)
+    fast = losses.ssim_map(x, y, backend="cpu")
+    slow = losses.ssim_map(x, y, backend="reference")
+    assert torch.allclose(fast, slow, atol=2e-6)
+    upstream = torch.randn(fast.shape, generator=torch.Generator().manual_seed(1))
+    (g_fast,) = torch.autograd.grad((fast * upstream).sum(), x)
+    (g_slow,) = torch.autograd.grad((slow * upstream).sum(), x)
+    assert torch.allclose(g_fast, g_slow, rtol=1e-4, atol=1e-5 * float(g_slow.abs().max()))
+
+
+def test_compiled_ssim_is_chosen_only_where_it_applies() -> None:
+    x, y = _images()
+    x64, y64 = x.double(), y.double()
+    assert torch.allclose(losses.ssim_map(x64, y64).float(), losses.ssim_map(x, y), atol=1e-5)
+    with pytest.raises(ValidationError, match="backend"):
+        losses.ssim_map(x64, y64, backend="cpu")
+    with pytest.raises(ValidationError, match="backend"):
+        losses.ssim_map(x, y, backend="gpu")
+    target = y.clone().requires_grad_(True)
+    losses.ssim_map(x, target).sum().backward()  # a target with gradient takes the reference path
+    assert target.grad is not None
+
+
 def test_ssim_of_identical_images_is_one_and_drops_with_noise() -> None:
     x, y = _images()
     assert float(losses.ssim(x, x)) == pytest.approx(1.0, abs=1e-5)
