@@ -25,7 +25,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
@@ -34,7 +34,7 @@ from torch import Tensor
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import BuildContext, PluginConfig, RenderOutput, SplatBackbone
-from octosplat.core.types import CameraIntrinsics, Frame
+from octosplat.core.types import CameraIntrinsics, Frame, check_rigid
 from octosplat.splat.keyframes import Camera, Keyframe, iteration_order, mapping_window
 from octosplat.splat.mixins import BackboneMixin, build_mixins, resolve_mixin_configs
 from octosplat.splat.objective import LossTerm, MappingTargets, RenderedView, total_loss
@@ -122,7 +122,9 @@ class BackboneConfig(PluginConfig):
         default_factory=DensifyConfig, description="Rules for adding Gaussians per keyframe."
     )
     seed: int | None = Field(None, description="Seed of the keyframe draws; None uses the run's seed.")
-    raster_backend: str = Field("auto", description="Rasterizer backend: auto, cpu, reference or gsplat.")
+    raster_backend: Literal["auto", "cpu", "reference", "gsplat"] = Field(
+        "auto", description="Rasterizer backend (auto: gsplat on CUDA, else the compiled CPU kernel)."
+    )
     debug: bool = Field(False, description="Check every parameter for NaN/inf after each step (slower).")
     mixins: list[SerializeAsAny[PluginConfig]] = Field(
         default_factory=list,
@@ -194,7 +196,9 @@ class GaussianBackbone(SplatBackbone):
     Subclasses implement :meth:`fields`, :meth:`initial_rows`, :meth:`render_view`,
     :meth:`semantic_target`, :meth:`semantic_probs`, :meth:`rendered_semantic_probs`,
     :meth:`neutral_semantics`, :meth:`standard_prune_mask` and :meth:`ply_fields`; they may
-    override :meth:`loss_terms` and :meth:`semantic_distance`.
+    override :meth:`loss_terms`, :meth:`semantic_distance` and :meth:`rendered_depth`. The
+    store must have a ``means`` [N, 3] field (world centres, metres) and the field named by
+    ``semantic_key``.
     """
 
     Config: ClassVar[type[BackboneConfig]]
@@ -260,6 +264,15 @@ class GaussianBackbone(SplatBackbone):
     @abc.abstractmethod
     def ply_fields(self) -> dict[str, np.ndarray]:
         """Arguments of :func:`octosplat.splat.export.write_gaussian_ply` for the current map."""
+
+    def rendered_depth(self, view: RenderedView) -> Tensor:
+        """[H, W] z-depth in metres for :meth:`render`, 0 where nothing is rendered.
+
+        Default: the accumulated depth divided by the silhouette where it exceeds
+        :data:`RENDER_MIN_ALPHA` (override when ``view.depth`` is already normalised).
+        """
+        alpha = view.alpha
+        return torch.where(alpha > RENDER_MIN_ALPHA, view.depth / alpha.clamp(min=RENDER_MIN_ALPHA), 0.0)
 
     def semantic_distance(self, label: int) -> Tensor:
         """[N] distance in [0, 1] of each Gaussian's semantics to class ``label``.
@@ -359,20 +372,17 @@ class GaussianBackbone(SplatBackbone):
         return out
 
     def render(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> RenderOutput:
-        """Render colour, depth (``sum w z / alpha``), class probabilities and silhouette."""
-        from octosplat.core.types import check_rigid
-
+        """Render colour, depth (:meth:`rendered_depth`), class probabilities and silhouette."""
         camera = Camera(intrinsics, check_rigid(T_world_cam, "T_world_cam"))
         with torch.no_grad():
             view = self.render_view(camera)
-            alpha = view.alpha
-            depth = torch.where(alpha > RENDER_MIN_ALPHA, view.depth / alpha.clamp(min=RENDER_MIN_ALPHA), 0.0)
+            depth = self.rendered_depth(view)
             probs = self.rendered_semantic_probs(view.semantics)
         return RenderOutput(
             rgb=view.rgb.clamp(0.0, 1.0).float().cpu().numpy(),
             depth=depth.float().cpu().numpy(),
             semantics=probs.float().cpu().numpy(),
-            alpha=alpha.clamp(0.0, 1.0).float().cpu().numpy(),
+            alpha=view.alpha.clamp(0.0, 1.0).float().cpu().numpy(),
         )
 
     def points(self, label: int | None = None) -> np.ndarray:
