@@ -1,0 +1,213 @@
+"""The two interchangeable backends of the voxel map: the compiled kernels and their Python twins.
+
+:class:`NativeKernels` wraps voxel_kernels.cpp (built on first use by :mod:`octosplat.core.native`);
+:class:`ReferenceKernels` wraps :mod:`octosplat.occupancy.reference`. Both take and return numpy
+arrays with the same shapes; :func:`get_kernels` picks one and falls back to the reference with a
+warning when the build fails.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from octosplat.core import native
+from octosplat.occupancy import reference
+from octosplat.occupancy.blocks import GridView
+
+log = logging.getLogger(__name__)
+
+KERNEL_NAME = "octosplat_voxels"
+SOURCES = [Path(__file__).with_name("voxel_kernels.cpp")]
+
+EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""keys [M, 3] int64, votes [M, C] float32, hits [M] int32, stats [3] int64 (valid, rejected, beyond)."""
+
+CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""offsets [R + 1] int64, keys [V, 3] int64, pool index [V] int64 (-1 unknown), log-odds [V] float32."""
+
+
+def build_native() -> Any:
+    """Compile (once) and load the voxel kernels; raises RuntimeError when that is impossible."""
+    return native.load_extension(KERNEL_NAME, SOURCES)
+
+
+native.register_kernel(KERNEL_NAME, build_native)
+
+
+def _t(a: np.ndarray) -> Any:
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(a))
+
+
+def _empty() -> Any:
+    import torch
+
+    return torch.empty(0)
+
+
+class NativeKernels:
+    """The compiled OpenMP kernels; ``threads`` 0 means all cores."""
+
+    name = "native"
+
+    def __init__(self, threads: int = 0) -> None:
+        import torch
+
+        self._ext = build_native()
+        self.threads = threads if threads > 0 else max(1, torch.get_num_threads())
+
+    def frame_ends_depth(
+        self,
+        depth: np.ndarray,
+        labels: np.ndarray | None,
+        conf: np.ndarray | None,
+        K: np.ndarray,
+        T: np.ndarray,
+        inv_res: float,
+        max_range: float,
+        num_classes: int,
+    ) -> EndVoxels:
+        """See :func:`octosplat.occupancy.reference.frame_ends_depth`."""
+        out = self._ext.frame_ends_depth(
+            _t(depth.astype(np.float32, copy=False)),
+            _empty() if labels is None else _t(labels.astype(np.int64, copy=False)),
+            _empty() if conf is None else _t(conf.astype(np.float32, copy=False)),
+            _t(np.asarray(K, dtype=np.float64)),
+            _t(np.asarray(T, dtype=np.float64).reshape(16)),
+            float(inv_res),
+            float(max_range),
+            int(num_classes),
+            self.threads,
+        )
+        return tuple(t.numpy() for t in out)  # type: ignore[return-value]
+
+    def frame_ends_points(
+        self,
+        points: np.ndarray,
+        origin: np.ndarray,
+        labels: np.ndarray | None,
+        conf: np.ndarray | None,
+        inv_res: float,
+        max_range: float,
+        num_classes: int,
+    ) -> EndVoxels:
+        """See :func:`octosplat.occupancy.reference.frame_ends_points`."""
+        out = self._ext.frame_ends_points(
+            _t(np.asarray(points, dtype=np.float64)),
+            _t(np.asarray(origin, dtype=np.float64)),
+            _empty() if labels is None else _t(labels.astype(np.int64, copy=False)),
+            _empty() if conf is None else _t(conf.astype(np.float32, copy=False)),
+            float(inv_res),
+            float(max_range),
+            int(num_classes),
+            self.threads,
+        )
+        return tuple(t.numpy() for t in out)  # type: ignore[return-value]
+
+    def apply_frame(
+        self,
+        origin_vox: np.ndarray,
+        keys: np.ndarray,
+        votes: np.ndarray,
+        hits: np.ndarray,
+        range_vox: float,
+        grid: GridView,
+        block_coords: np.ndarray,
+        alloc: np.ndarray,
+        pool: np.ndarray,
+        params: np.ndarray,
+        frame: int,
+        labelled: bool,
+    ) -> np.ndarray:
+        """See :func:`octosplat.occupancy.reference.apply_frame` (edits the grid and pool in place)."""
+        import torch
+
+        out = self._ext.apply_frame(
+            _t(origin_vox),
+            _t(keys),
+            _t(votes),
+            _t(hits),
+            float(range_vox),
+            torch.from_numpy(grid.block_index),
+            _t(grid.meta),
+            torch.from_numpy(block_coords),
+            torch.from_numpy(alloc),
+            torch.from_numpy(pool),
+            _t(params.astype(np.float32)),
+            int(frame),
+            bool(labelled),
+            self.threads,
+        )
+        return out.numpy()
+
+    def cast_rays(
+        self,
+        origins: np.ndarray,
+        dirs: np.ndarray,
+        tmax: np.ndarray,
+        grid: GridView,
+        pool: np.ndarray,
+        threshold: float,
+    ) -> CastResult:
+        """See :func:`octosplat.occupancy.reference.cast_rays`."""
+        import torch
+
+        out = self._ext.cast_rays(
+            _t(origins),
+            _t(dirs),
+            _t(tmax),
+            torch.from_numpy(grid.block_index),
+            _t(grid.meta),
+            torch.from_numpy(pool),
+            float(threshold),
+            self.threads,
+        )
+        return tuple(t.numpy() for t in out)  # type: ignore[return-value]
+
+
+class ReferenceKernels:
+    """The pure-Python twins: slow, obvious, and bit-identical to :class:`NativeKernels`."""
+
+    name = "reference"
+
+    def frame_ends_depth(self, depth, labels, conf, K, T, inv_res, max_range, num_classes) -> EndVoxels:  # noqa: D102
+        return reference.frame_ends_depth(
+            depth,
+            labels,
+            conf,
+            np.asarray(K, dtype=np.float64),
+            np.asarray(T),
+            inv_res,
+            max_range,
+            num_classes,
+        )
+
+    def frame_ends_points(self, points, origin, labels, conf, inv_res, max_range, num_classes) -> EndVoxels:  # noqa: D102
+        return reference.frame_ends_points(points, origin, labels, conf, inv_res, max_range, num_classes)
+
+    def apply_frame(self, *args) -> np.ndarray:  # noqa: D102
+        return reference.apply_frame(*args)
+
+    def cast_rays(self, origins, dirs, tmax, grid, pool, threshold) -> CastResult:  # noqa: D102
+        return reference.cast_rays(origins, dirs, tmax, grid, pool, threshold)
+
+
+_WARNED: set[str] = set()
+
+
+def get_kernels(kind: str = "native", threads: int = 0) -> NativeKernels | ReferenceKernels:
+    """The backend named ``kind`` (``"native"`` or ``"reference"``); native falls back with a warning."""
+    if kind == "reference":
+        return ReferenceKernels()
+    try:
+        return NativeKernels(threads)
+    except RuntimeError as e:
+        if "native" not in _WARNED:
+            log.warning("voxel kernels unavailable, using the slow Python reference: %s", e)
+            _WARNED.add("native")
+        return ReferenceKernels()

@@ -1,0 +1,342 @@
+"""Slow, obvious pure-Python twins of the compiled voxel kernels (voxel_kernels.cpp).
+
+Each function computes exactly what its compiled twin computes, in the same order and the same
+floating-point operations, so tests can compare them bit for bit. They also serve as the fallback
+where no C++ compiler is available. Not for production sizes: loops run per ray and per voxel.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from octosplat.occupancy.blocks import GridView
+
+BIG = float(np.finfo(np.float64).max)
+
+
+def segment_keys(O: tuple[float, float, float], E: tuple[float, float, float]) -> list[tuple[int, int, int]]:
+    """Voxels on the segment from ``O`` to ``E`` (voxel units), OctoMap's computeRayKeys order.
+
+    The origin voxel comes first and the voxel containing ``E`` is excluded; the walk stops where
+    it would leave the segment. Returns a list of integer keys (empty when both share a voxel).
+    """
+    cur = [math.floor(O[0]), math.floor(O[1]), math.floor(O[2])]
+    end = (math.floor(E[0]), math.floor(E[1]), math.floor(E[2]))
+    if cur[0] == end[0] and cur[1] == end[1] and cur[2] == end[2]:
+        return []
+    d = [E[a] - O[a] for a in range(3)]
+    length = math.sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2])
+    step, tmax, tdelta = [0, 0, 0], [BIG] * 3, [BIG] * 3
+    for a in range(3):
+        d[a] = d[a] / length
+        step[a] = 1 if d[a] > 0.0 else (-1 if d[a] < 0.0 else 0)
+        if step[a] != 0:
+            border = float(cur[a]) + (1.0 if step[a] > 0 else 0.0)
+            tmax[a] = (border - O[a]) / d[a]
+            tdelta[a] = 1.0 / abs(d[a])
+    out = [tuple(cur)]
+    for _ in range(int(3.0 * length) + 8):
+        dim = _argmin3(tmax)
+        cur[dim] += step[dim]
+        tmax[dim] += tdelta[dim]
+        if cur[0] == end[0] and cur[1] == end[1] and cur[2] == end[2]:
+            break
+        if min(min(tmax[0], tmax[1]), tmax[2]) > length:
+            break
+        out.append(tuple(cur))
+    return out
+
+
+def ray_end(O, key: tuple[int, int, int], hit: bool, R: float) -> tuple[float, float, float]:
+    """End (voxel units) of an end voxel's ray: its centre for a hit, else range ``R`` towards it."""
+    c = [float(key[a]) + 0.5 for a in range(3)]
+    if hit:
+        return (c[0], c[1], c[2])
+    dv = [c[a] - O[a] for a in range(3)]
+    length = math.sqrt((dv[0] * dv[0] + dv[1] * dv[1]) + dv[2] * dv[2])
+    return tuple(O[a] + (dv[a] / length) * R for a in range(3))
+
+
+def _argmin3(t: list[float]) -> int:
+    if t[0] < t[1]:
+        return 0 if t[0] < t[2] else 2
+    return 1 if t[1] < t[2] else 2
+
+
+def _collect(
+    p: np.ndarray,
+    valid: np.ndarray,
+    O: np.ndarray,
+    inv_res: float,
+    max_range: float,
+    labels: np.ndarray | None,
+    conf: np.ndarray | None,
+    num_classes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    R = max_range * inv_res
+    keys: dict[tuple[int, int, int], int] = {}
+    out_keys: list[tuple[int, int, int]] = []
+    votes: list[np.ndarray] = []
+    hits: list[int] = []
+    n_valid = n_beyond = 0
+    one = np.float32(1.0)
+    for idx in np.flatnonzero(valid):
+        P = [float(p[idx, a]) * inv_res for a in range(3)]
+        if not all(abs(v) < float((1 << 20) - 2) for v in P):
+            continue
+        key = (math.floor(P[0]), math.floor(P[1]), math.floor(P[2]))
+        r2 = 0.0
+        for a in range(3):
+            c = (float(key[a]) + 0.5) - O[a]
+            r2 = r2 + c * c
+        hit = r2 <= R * R
+        n_valid += 1
+        n_beyond += not hit
+        slot = keys.get(key)
+        if slot is None:
+            slot = keys[key] = len(out_keys)
+            out_keys.append(key)
+            votes.append(np.zeros(num_classes, dtype=np.float32))
+            hits.append(0)
+        if hit:
+            hits[slot] += 1
+            if labels is not None:
+                w = conf[idx] if conf is not None else one
+                votes[slot][labels[idx]] = np.float32(votes[slot][labels[idx]] + w)
+    m = len(out_keys)
+    stats = np.array([n_valid, len(p) - n_valid, n_beyond], dtype=np.int64)
+    return (
+        np.array(out_keys, dtype=np.int64).reshape(m, 3),
+        np.array(votes, dtype=np.float32).reshape(m, num_classes),
+        np.array(hits, dtype=np.int32),
+        stats,
+    )
+
+
+def frame_ends_depth(
+    depth: np.ndarray,
+    labels: np.ndarray | None,
+    conf: np.ndarray | None,
+    K: np.ndarray,
+    T: np.ndarray,
+    inv_res: float,
+    max_range: float,
+    num_classes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Unique end voxels of a depth image and their label votes (twin of ``frame_ends_depth``).
+
+    Args:
+        depth: [H, W] float32 z-depth, metres.
+        labels: [H, W] int64 class ids or None.
+        conf: [H, W] float32 vote weights or None.
+        K: [4] float64 fx, fy, cx, cy.
+        T: [4, 4] float64 T_world_cam.
+        inv_res: 1 / resolution, 1/m.
+        max_range: hits only within this Euclidean range, metres.
+        num_classes: C.
+
+    Returns:
+        keys [M, 3] int64 end voxels in first-seen pixel order, votes [M, C] float32, hits [M] int32
+        (points within range in each voxel), stats [3] int64 (valid, rejected, beyond range).
+    """
+    H, W = depth.shape
+    z32 = depth.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(z32) & (z32 > np.float32(0.0))
+    z = np.where(valid, z32, np.float32(1.0)).astype(np.float64)
+    v, u = np.divmod(np.arange(H * W, dtype=np.int64), W)
+    x = ((u.astype(np.float64) + 0.5) - K[2]) / K[0] * z
+    y = ((v.astype(np.float64) + 0.5) - K[3]) / K[1] * z
+    o = T[:3, 3].copy()
+    p = np.stack([o[a] + ((T[a, 0] * x + T[a, 1] * y) + T[a, 2] * z) for a in range(3)], axis=1)
+    lab = None if labels is None else labels.reshape(-1)
+    cf = None if conf is None else conf.reshape(-1)
+    return _collect(p, valid, o * inv_res, inv_res, max_range, lab, cf, num_classes)
+
+
+def frame_ends_points(
+    points: np.ndarray,
+    origin: np.ndarray,
+    labels: np.ndarray | None,
+    conf: np.ndarray | None,
+    inv_res: float,
+    max_range: float,
+    num_classes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Like :func:`frame_ends_depth` for world points [N, 3] float64 seen from ``origin`` [3]."""
+    valid = np.isfinite(points).all(axis=1)
+    return _collect(points, valid, origin * inv_res, inv_res, max_range, labels, conf, num_classes)
+
+
+def _views(pool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The class log-odds [P, C] and stamp [P] int32 views of a voxel pool [P, C + 1]."""
+    return pool[:, :-1], pool[:, -1].view(np.int32)
+
+
+class _Allocator:
+    """Allocate-on-touch of blocks, as the kernels' Allocator does (serially here)."""
+
+    def __init__(self, grid: GridView, block_coords, alloc, logodds, stamp, prior) -> None:
+        self.grid, self.coords, self.logodds, self.stamp = grid, block_coords, logodds, stamp
+        self.count, self.capacity = int(alloc[0]), min(int(alloc[1]), len(block_coords))
+        self.flat = grid.block_index.reshape(-1)
+        self.voxels = 1 << (3 * grid.shift)
+        self.prior = np.float32(prior)
+        self.overflow = False
+
+    def index(self, key: tuple[int, int, int]) -> int:
+        c = self.grid.cell(key)
+        if c < 0:
+            return -1
+        if self.flat[c] < 0:
+            if self.count >= self.capacity:
+                self.overflow = True
+                return -1
+            b = self.count
+            self.count += 1
+            self.coords[b] = np.array(np.unravel_index(c, self.grid.block_index.shape)) + self.grid.origin
+            self.logodds[b * self.voxels : (b + 1) * self.voxels] = self.prior
+            self.stamp[b * self.voxels : (b + 1) * self.voxels] = 0
+            self.flat[c] = b
+        return self.grid.index(key)
+
+
+def apply_frame(
+    origin_vox: np.ndarray,
+    keys: np.ndarray,
+    votes: np.ndarray,
+    hits: np.ndarray,
+    range_vox: float,
+    grid: GridView,
+    block_coords: np.ndarray,
+    alloc: np.ndarray,
+    pool: np.ndarray,
+    params: np.ndarray,
+    frame: int,
+    labelled: bool,
+) -> np.ndarray:
+    """Hits, then free space, each voxel once per frame (twin of ``apply_frame``; edits in place).
+
+    Blocks are allocated on first touch (in walk order here, so block ids may differ from the
+    parallel kernels'; voxel contents do not).
+
+    Args:
+        origin_vox: [3] ray origin, voxel units.
+        keys: [M, 3] end voxels; hits: [M] points within range in each (0: the ray stops at range).
+        range_vox: max_range in voxels.
+        grid: the grid view (its block_index is edited in place).
+        block_coords: [capacity, 3] int64, written for new blocks.
+        alloc: [2] int64 (blocks in use, capacity), updated in place.
+        pool: [P, C + 1] float32 voxels (C class log-odds, then the int32 stamp), edited in place.
+        params: [6] float32 psi, phi, l_min, l_max, unlabelled increment, prior.
+
+    Returns:
+        [4] int64: voxels hit, voxels freed, hit points clipped, 1 if the pool overflowed.
+    """
+    psi, phi, lmin, lmax, unl, prior = (np.float32(v) for v in params)
+    logodds, stamp = _views(pool)
+    A = _Allocator(grid, block_coords, alloc, logodds, stamp, prior)
+    C = votes.shape[1]
+    fr = np.int32(frame)
+    n_hit = n_free = clipped = 0
+    for s in range(len(keys)):
+        if hits[s] <= 0:
+            continue
+        key = (int(keys[s, 0]), int(keys[s, 1]), int(keys[s, 2]))
+        if grid.cell(key) < 0:
+            clipped += int(hits[s])
+            continue
+        idx = A.index(key)
+        if idx < 0 or stamp[idx] == fr:
+            continue
+        best, top = -1, np.float32(0.0)
+        if labelled:
+            for c in range(C):
+                if votes[s, c] > top:
+                    top, best = votes[s, c], c
+        for c in range(C):
+            inc = unl if best < 0 else (psi if c == best else phi)
+            logodds[idx, c] = min(max(np.float32(logodds[idx, c] + inc), lmin), lmax)
+        stamp[idx] = fr
+        n_hit += 1
+    O = (float(origin_vox[0]), float(origin_vox[1]), float(origin_vox[2]))
+    for s in range(len(keys)):
+        end = (int(keys[s, 0]), int(keys[s, 1]), int(keys[s, 2]))
+        for v in segment_keys(O, ray_end(O, end, hits[s] > 0, range_vox)):
+            idx = A.index(v)
+            if idx < 0 or stamp[idx] == fr:
+                continue
+            stamp[idx] = fr
+            for c in range(C):
+                logodds[idx, c] = min(max(np.float32(logodds[idx, c] + phi), lmin), lmax)
+            n_free += 1
+    alloc[0] = A.count
+    return np.array([n_hit, n_free, clipped, int(A.overflow)], dtype=np.int64)
+
+
+def ray_walk(O, D, t_end: float):
+    """Yield the voxel keys a ray from ``O`` along unit ``D`` enters within ``t_end`` (voxel units).
+
+    The origin voxel comes first; the caller stops early by leaving the loop. Same stepping as
+    ``cast_one`` in the kernels.
+    """
+    cur = [math.floor(O[0]), math.floor(O[1]), math.floor(O[2])]
+    step, tm, td = [0, 0, 0], [BIG] * 3, [BIG] * 3
+    for a in range(3):
+        step[a] = 1 if D[a] > 0.0 else (-1 if D[a] < 0.0 else 0)
+        if step[a] != 0:
+            tm[a] = (float(cur[a]) + (1.0 if step[a] > 0 else 0.0) - O[a]) / D[a]
+            td[a] = 1.0 / abs(D[a])
+    for _ in range(int(3.0 * t_end) + 8):
+        yield (cur[0], cur[1], cur[2])
+        dim = _argmin3(tm)
+        if tm[dim] > t_end:
+            return
+        cur[dim] += step[dim]
+        tm[dim] += td[dim]
+
+
+def cast_rays(
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    tmax: np.ndarray,
+    grid: GridView,
+    pool: np.ndarray,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Walk rays (voxel units) up to their first occupied voxel or range (twin of ``cast_rays``).
+
+    Returns:
+        offsets [R + 1] int64, keys [V, 3] int64, pool index [V] int64 (-1: unknown),
+        occupancy log-odds [V] float32 (0 for unknown voxels).
+    """
+    logodds, stamp = _views(pool)
+    offsets = [0]
+    keys: list[tuple[int, int, int]] = []
+    index: list[int] = []
+    occ: list[float] = []
+    for r in range(len(origins)):
+        for key in ray_walk(origins[r], dirs[r], float(tmax[r])):
+            idx = grid.index(key)
+            known = idx >= 0 and stamp[idx] > 0
+            L = float(_logsumexp32(logodds[idx])) if known else 0.0
+            keys.append(key)
+            index.append(idx if known else -1)
+            occ.append(L)
+            if known and L >= threshold:
+                break
+        offsets.append(len(keys))
+    return (
+        np.array(offsets, dtype=np.int64),
+        np.array(keys, dtype=np.int64).reshape(-1, 3),
+        np.array(index, dtype=np.int64),
+        np.array(occ, dtype=np.float32),
+    )
+
+
+def _logsumexp32(h: np.ndarray) -> np.float32:
+    h = h.astype(np.float32)
+    top = h.max()
+    return np.float32(top + np.log(np.exp(h - top).sum(dtype=np.float32)))

@@ -1,0 +1,578 @@
+// Compiled CPU kernels of the semantic voxel map: frame end-voxel collection, ray marking, updates, casting.
+//
+// Each function has a pure-Python twin in reference.py; tests compare them bit for bit, so the arithmetic
+// here is plain IEEE double/float in a fixed order (floating-point contraction is switched off below).
+// Voxel keys are floor(coordinate / resolution); all ray maths runs in voxel units. Storage is blocked:
+// a dense grid of block ids (-1: not allocated) over the map's extent, and pools of B^3 voxels per block.
+
+#include <torch/extension.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <memory>
+#include <vector>
+
+#if defined(__clang__)
+#pragma clang fp contract(off)
+#elif defined(__GNUC__)
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+#endif
+
+namespace {
+
+constexpr int64_t KEY_OFFSET = int64_t(1) << 20;  // packed keys hold |key| < 2^20 per axis
+constexpr int64_t KEY_MASK = (int64_t(1) << 21) - 1;
+constexpr double BIG = std::numeric_limits<double>::max();
+
+inline int64_t pack_key(int64_t i, int64_t j, int64_t k) {
+  return ((i + KEY_OFFSET) << 42) | ((j + KEY_OFFSET) << 21) | (k + KEY_OFFSET);
+}
+
+inline void unpack_key(int64_t p, int64_t* key) {
+  key[0] = ((p >> 42) & KEY_MASK) - KEY_OFFSET;
+  key[1] = ((p >> 21) & KEY_MASK) - KEY_OFFSET;
+  key[2] = (p & KEY_MASK) - KEY_OFFSET;
+}
+
+// The block grid and the clip box [lo, hi) of voxel keys that may be touched.
+struct Grid {
+  int32_t* block_index;
+  int64_t dims[3];
+  int64_t origin[3];  // block coordinates of grid cell (0, 0, 0)
+  int shift;          // log2 of the block size B
+  int64_t mask;       // B - 1
+  int64_t lo[3];
+  int64_t hi[3];
+
+  // Flat grid cell of voxel key (i, j, k), or -1 outside the clip box.
+  inline int64_t cell(int64_t i, int64_t j, int64_t k) const {
+    if (i < lo[0] || i >= hi[0] || j < lo[1] || j >= hi[1] || k < lo[2] || k >= hi[2]) return -1;
+    const int64_t bx = (i >> shift) - origin[0], by = (j >> shift) - origin[1], bz = (k >> shift) - origin[2];
+    return (bx * dims[1] + by) * dims[2] + bz;
+  }
+
+  // Pool index of voxel (i, j, k): -1 outside the clip box, -2 when its block is not allocated.
+  inline int64_t index(int64_t i, int64_t j, int64_t k) const {
+    const int64_t c = cell(i, j, k);
+    if (c < 0) return -1;
+    const int32_t b = __atomic_load_n(block_index + c, __ATOMIC_ACQUIRE);
+    if (b < 0) return -2;
+    return (int64_t(b) << (3 * shift)) + local(i, j, k);
+  }
+
+  inline int64_t local(int64_t i, int64_t j, int64_t k) const {
+    return ((((i & mask) << shift) + (j & mask)) << shift) + (k & mask);
+  }
+};
+
+// The voxel pool: per voxel C float32 class log-odds followed by an int32 stamp (one cache access).
+struct Pool {
+  float* data;
+  int64_t C;
+  inline float* h(int64_t idx) const { return data + idx * (C + 1); }
+  inline int32_t* stamp(int64_t idx) const { return reinterpret_cast<int32_t*>(data + idx * (C + 1) + C); }
+};
+
+Pool make_pool(const torch::Tensor& pool) {
+  TORCH_CHECK(pool.dim() == 2 && pool.scalar_type() == torch::kFloat32 && pool.is_contiguous(),
+              "pool must be contiguous float32 [P, C + 1]");
+  return Pool{pool.data_ptr<float>(), pool.size(1) - 1};
+}
+
+// Allocates blocks on first touch during one apply_frame call. A new block gets the prior in every
+// class and stamp 0 before its id is published, so other threads never see it half-initialised.
+struct Allocator {
+  int32_t* block_index;
+  int64_t* block_coords;  // [capacity, 3]
+  Pool pool;
+  int64_t count;
+  int64_t capacity;
+  int64_t voxels;  // B^3
+  float prior;
+  bool overflow = false;
+
+  // Pool index of voxel (i, j, k), allocating its block: -1 outside the clip box or when full.
+  inline int64_t index(const Grid& g, int64_t i, int64_t j, int64_t k) {
+    const int64_t c = g.cell(i, j, k);
+    if (c < 0) return -1;
+    int32_t b = __atomic_load_n(block_index + c, __ATOMIC_ACQUIRE);
+    if (b < 0) b = allocate(g, c);
+    if (b < 0) return -1;
+    return (int64_t(b) << (3 * g.shift)) + g.local(i, j, k);
+  }
+
+  int32_t allocate(const Grid& g, int64_t c) {
+    int32_t b;
+#pragma omp critical(octosplat_voxel_alloc)
+    {
+      b = __atomic_load_n(block_index + c, __ATOMIC_ACQUIRE);
+      if (b < 0) {
+        if (count < capacity) {
+          b = int32_t(count++);
+          const int64_t plane = g.dims[1] * g.dims[2];
+          block_coords[3 * b] = c / plane + g.origin[0];
+          block_coords[3 * b + 1] = (c % plane) / g.dims[2] + g.origin[1];
+          block_coords[3 * b + 2] = c % g.dims[2] + g.origin[2];
+          for (int64_t v = int64_t(b) * voxels, e = v + voxels; v < e; ++v) {
+            float* hv = pool.h(v);
+            for (int64_t c = 0; c < pool.C; ++c) hv[c] = prior;
+            *pool.stamp(v) = 0;
+          }
+          __atomic_store_n(block_index + c, b, __ATOMIC_RELEASE);
+        } else {
+          overflow = true;
+        }
+      }
+    }
+    return b;
+  }
+};
+
+Grid make_grid(const torch::Tensor& block_index, const torch::Tensor& meta) {
+  // meta: int64 [10] = origin[3], shift, lo[3], hi[3]
+  TORCH_CHECK(block_index.dim() == 3 && block_index.scalar_type() == torch::kInt32 && block_index.is_contiguous(),
+              "block_index must be a contiguous int32 [gx, gy, gz] tensor");
+  TORCH_CHECK(meta.numel() == 10 && meta.scalar_type() == torch::kInt64, "grid meta must be int64 [10]");
+  const int64_t* m = meta.data_ptr<int64_t>();
+  Grid g;
+  g.block_index = block_index.data_ptr<int32_t>();
+  for (int a = 0; a < 3; ++a) {
+    g.dims[a] = block_index.size(a);
+    g.origin[a] = m[a];
+    g.lo[a] = m[4 + a];
+    g.hi[a] = m[7 + a];
+  }
+  g.shift = int(m[3]);
+  g.mask = (int64_t(1) << g.shift) - 1;
+  return g;
+}
+
+// Axis of the smallest of three crossing distances, ties broken as OctoMap does (strict comparisons).
+inline int argmin3(const double* t) {
+  const bool a01 = t[0] < t[1], a02 = t[0] < t[2], a12 = t[1] < t[2];
+  return a01 ? (a02 ? 0 : 2) : (a12 ? 1 : 2);
+}
+
+// Amanatides-Woo traversal of the segment from O to E (voxel units), in OctoMap's computeRayKeys order:
+// the origin voxel first, the voxel containing E excluded, stop where the segment is left.
+template <class Visit>
+inline void segment_keys(const double* O, const double* E, Visit&& visit) {
+  int64_t cur[3] = {int64_t(std::floor(O[0])), int64_t(std::floor(O[1])), int64_t(std::floor(O[2]))};
+  const int64_t end[3] = {int64_t(std::floor(E[0])), int64_t(std::floor(E[1])), int64_t(std::floor(E[2]))};
+  if (cur[0] == end[0] && cur[1] == end[1] && cur[2] == end[2]) return;
+  double d[3] = {E[0] - O[0], E[1] - O[1], E[2] - O[2]};
+  const double len = std::sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);
+  int step[3];
+  double tmax[3], tdelta[3];
+  for (int a = 0; a < 3; ++a) {
+    d[a] = d[a] / len;
+    step[a] = d[a] > 0.0 ? 1 : (d[a] < 0.0 ? -1 : 0);
+    if (step[a] != 0) {
+      const double border = double(cur[a]) + (step[a] > 0 ? 1.0 : 0.0);
+      tmax[a] = (border - O[a]) / d[a];
+      tdelta[a] = 1.0 / std::fabs(d[a]);
+    } else {
+      tmax[a] = BIG;
+      tdelta[a] = BIG;
+    }
+  }
+  visit(cur);
+  const int64_t cap = int64_t(3.0 * len) + 8;  // a segment crosses at most 3 * len + 3 voxels
+  for (int64_t n = 0; n < cap; ++n) {
+    const int dim = argmin3(tmax);
+    cur[dim] += step[dim];
+    tmax[dim] += tdelta[dim];
+    if (cur[0] == end[0] && cur[1] == end[1] && cur[2] == end[2]) break;
+    const double dist = std::min(std::min(tmax[0], tmax[1]), tmax[2]);
+    if (dist > len) break;
+    visit(cur);
+  }
+}
+
+// End point (voxel units) of the ray of an end voxel: its centre for a hit, else the point at range R
+// on the way to its centre (OctoMap's truncated ray).
+inline void ray_end(const double* O, const int64_t* key, bool hit, double R, double* E) {
+  double c[3] = {double(key[0]) + 0.5, double(key[1]) + 0.5, double(key[2]) + 0.5};
+  if (hit) {
+    E[0] = c[0], E[1] = c[1], E[2] = c[2];
+    return;
+  }
+  const double dv[3] = {c[0] - O[0], c[1] - O[1], c[2] - O[2]};
+  const double len = std::sqrt((dv[0] * dv[0] + dv[1] * dv[1]) + dv[2] * dv[2]);
+  for (int a = 0; a < 3; ++a) E[a] = O[a] + (dv[a] / len) * R;
+}
+
+// Open-addressing hash from packed key to slot id.
+struct KeyTable {
+  std::vector<int64_t> keys;
+  std::vector<int32_t> slots;
+  int64_t mask;
+  int bits;
+  explicit KeyTable(int64_t expected) {
+    int64_t cap = 16;
+    bits = 4;
+    while (cap < 2 * expected) cap <<= 1, ++bits;
+    keys.assign(cap, -1);
+    slots.assign(cap, -1);
+    mask = cap - 1;
+  }
+  // Slot of `key`, inserting `next` when absent (then *inserted = true).
+  inline int32_t find_or_insert(int64_t key, int32_t next, bool* inserted) {
+    const uint64_t h = uint64_t(key) * 0x9E3779B97F4A7C15ull;  // Fibonacci hashing: keep the top bits
+    int64_t pos = int64_t(h >> (64 - bits));
+    while (true) {
+      const int64_t k = keys[pos];
+      if (k == key) {
+        *inserted = false;
+        return slots[pos];
+      }
+      if (k == -1) {
+        keys[pos] = key;
+        slots[pos] = next;
+        *inserted = true;
+        return next;
+      }
+      pos = (pos + 1) & mask;
+    }
+  }
+};
+
+// Classify one world point p (metres): kind 0 invalid, 1 hit (its voxel centre lies within range R of the
+// origin O, both in voxel units), 2 beyond range (its ray stops at R). Keys beyond the packable range are invalid.
+inline int8_t classify(const double* p, const double* O, double inv_res, double R2, int64_t* packed) {
+  int64_t key[3];
+  double r2 = 0.0;
+  for (int a = 0; a < 3; ++a) {
+    const double P = p[a] * inv_res;
+    if (!(std::fabs(P) < double(KEY_OFFSET - 2))) return 0;
+    key[a] = int64_t(std::floor(P));
+    const double c = (double(key[a]) + 0.5) - O[a];
+    r2 = r2 + c * c;
+  }
+  *packed = pack_key(key[0], key[1], key[2]);
+  return r2 <= R2 ? 1 : 2;
+}
+
+// Per-point classification of a frame, filled in parallel by the callers.
+struct PointKeys {
+  std::unique_ptr<int64_t[]> packed;
+  std::unique_ptr<int8_t[]> kind;
+  int64_t n;
+  explicit PointKeys(int64_t count) : packed(new int64_t[count]), kind(new int8_t[count]), n(count) {}
+};
+
+// Deduplicate end voxels in point order; votes are confidence-weighted label counts of the hits.
+std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labels, const float* conf,
+                                        int64_t num_classes) {
+  const int64_t n = pk.n;
+  const int64_t* packed = pk.packed.get();
+  const int8_t* kind = pk.kind.get();
+  int64_t valid = 0, beyond = 0, changes = 0, last = -1;
+  for (int64_t idx = 0; idx < n; ++idx) {
+    if (kind[idx] == 0) continue;
+    ++valid;
+    beyond += kind[idx] == 2;
+    if (packed[idx] != last) ++changes;
+    last = packed[idx];
+  }
+  KeyTable table(changes);
+  std::vector<int64_t> slot_key;
+  std::vector<float> votes;
+  std::vector<int32_t> hits;
+  slot_key.reserve(changes);
+  last = -1;
+  int32_t slot = -1;
+  for (int64_t idx = 0; idx < n; ++idx) {
+    if (kind[idx] == 0) continue;
+    if (packed[idx] != last) {
+      bool inserted = false;
+      slot = table.find_or_insert(packed[idx], int32_t(slot_key.size()), &inserted);
+      if (inserted) {
+        slot_key.push_back(packed[idx]);
+        votes.resize(votes.size() + num_classes, 0.0f);
+        hits.push_back(0);
+      }
+      last = packed[idx];
+    }
+    if (kind[idx] == 1) {
+      hits[slot] += 1;
+      if (labels != nullptr) votes[int64_t(slot) * num_classes + labels[idx]] += conf != nullptr ? conf[idx] : 1.0f;
+    }
+  }
+  const int64_t m = int64_t(slot_key.size());
+  auto keys_t = torch::empty({m, 3}, torch::kInt64);
+  auto votes_t = torch::zeros({m, num_classes}, torch::kFloat32);
+  auto hits_t = torch::empty({m}, torch::kInt32);
+  auto stats_t = torch::empty({3}, torch::kInt64);
+  int64_t* kd = keys_t.data_ptr<int64_t>();
+  for (int64_t s = 0; s < m; ++s) unpack_key(slot_key[s], kd + 3 * s);
+  if (m > 0) {
+    std::copy(votes.begin(), votes.end(), votes_t.data_ptr<float>());
+    std::copy(hits.begin(), hits.end(), hits_t.data_ptr<int32_t>());
+  }
+  int64_t* st = stats_t.data_ptr<int64_t>();
+  st[0] = valid;
+  st[1] = n - valid;
+  st[2] = beyond;
+  return {keys_t, votes_t, hits_t, stats_t};
+}
+
+const int64_t* optional_labels(const torch::Tensor& t, int64_t n) {
+  if (t.numel() == 0) return nullptr;
+  TORCH_CHECK(t.numel() == n && t.scalar_type() == torch::kInt64 && t.is_contiguous(), "labels: int64, one per point");
+  return t.data_ptr<int64_t>();
+}
+
+const float* optional_conf(const torch::Tensor& t, int64_t n) {
+  if (t.numel() == 0) return nullptr;
+  TORCH_CHECK(t.numel() == n && t.scalar_type() == torch::kFloat32 && t.is_contiguous(), "confidence: float32");
+  return t.data_ptr<float>();
+}
+
+}  // namespace
+
+// End voxels of a depth image: T [16] row-major T_world_cam, K [4] = fx, fy, cx, cy.
+std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor labels, torch::Tensor conf,
+                                            torch::Tensor K, torch::Tensor T, double inv_res, double max_range,
+                                            int64_t num_classes, int64_t threads) {
+  TORCH_CHECK(depth.dim() == 2 && depth.scalar_type() == torch::kFloat32 && depth.is_contiguous(),
+              "depth must be contiguous float32 [H, W]");
+  TORCH_CHECK(K.numel() == 4 && K.scalar_type() == torch::kFloat64, "K must be float64 [4]");
+  TORCH_CHECK(T.numel() == 16 && T.scalar_type() == torch::kFloat64, "T must be float64 [16]");
+  const int64_t H = depth.size(0), W = depth.size(1), n = H * W;
+  const float* dp = depth.data_ptr<float>();
+  const double* k = K.data_ptr<double>();
+  const double* t = T.data_ptr<double>();
+  const double o[3] = {t[3], t[7], t[11]};
+  const double O[3] = {o[0] * inv_res, o[1] * inv_res, o[2] * inv_res};
+  const double R = max_range * inv_res, R2 = R * R;
+  std::vector<double> xs(W);
+  for (int64_t u = 0; u < W; ++u) xs[u] = ((double(u) + 0.5) - k[2]) / k[0];
+  PointKeys pk(n);
+#pragma omp parallel for num_threads(threads) schedule(static) if (n > 20000)
+  for (int64_t v = 0; v < H; ++v) {
+    const double ys = ((double(v) + 0.5) - k[3]) / k[1];
+    for (int64_t u = 0; u < W; ++u) {
+      const int64_t idx = v * W + u;
+      const float zf = dp[idx];
+      if (!(std::isfinite(zf) && zf > 0.0f)) {
+        pk.kind[idx] = 0;
+        continue;
+      }
+      const double z = double(zf);
+      const double x = xs[u] * z, y = ys * z;
+      double p[3];
+      for (int a = 0; a < 3; ++a) p[a] = o[a] + ((t[4 * a] * x + t[4 * a + 1] * y) + t[4 * a + 2] * z);
+      pk.kind[idx] = classify(p, O, inv_res, R2, &pk.packed[idx]);
+    }
+  }
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
+}
+
+// End voxels of a world point cloud [N, 3] seen from `origin` [3].
+std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor origin, torch::Tensor labels,
+                                             torch::Tensor conf, double inv_res, double max_range,
+                                             int64_t num_classes, int64_t threads) {
+  TORCH_CHECK(points.dim() == 2 && points.size(1) == 3 && points.scalar_type() == torch::kFloat64 &&
+                  points.is_contiguous(),
+              "points must be contiguous float64 [N, 3]");
+  TORCH_CHECK(origin.numel() == 3 && origin.scalar_type() == torch::kFloat64, "origin must be float64 [3]");
+  const int64_t n = points.size(0);
+  const double* pp = points.data_ptr<double>();
+  const double* op = origin.data_ptr<double>();
+  const double O[3] = {op[0] * inv_res, op[1] * inv_res, op[2] * inv_res};
+  const double R = max_range * inv_res, R2 = R * R;
+  PointKeys pk(n);
+#pragma omp parallel for num_threads(threads) schedule(static) if (n > 20000)
+  for (int64_t idx = 0; idx < n; ++idx) {
+    pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R2, &pk.packed[idx]);
+  }
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
+}
+
+// Apply one frame: hits first (class = argmax of votes, or unlabelled), then free space along every ray
+// (ray_end(); range_vox is max_range in voxels), each voxel at most once: a voxel stamped with `frame` is
+// skipped, so a second call after an overflow completes the frame without counting anything twice.
+// Blocks are allocated on first touch; alloc: int64 [2] = (blocks in use, capacity), updated in place.
+// params: psi, phi, l_min, l_max, unlabelled increment, prior. Returns int64 [4]: voxels hit, voxels
+// freed, hit points clipped, 1 if the pool ran out of capacity (call again after growing it).
+torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::Tensor votes, torch::Tensor hits,
+                          double range_vox, torch::Tensor block_index, torch::Tensor meta, torch::Tensor block_coords,
+                          torch::Tensor alloc, torch::Tensor pool, torch::Tensor params, int64_t frame, bool labelled,
+                          int64_t threads) {
+  const Grid g = make_grid(block_index, meta);
+  const Pool P = make_pool(pool);
+  TORCH_CHECK(block_coords.scalar_type() == torch::kInt64 && block_coords.is_contiguous(), "block_coords: int64");
+  TORCH_CHECK(alloc.numel() == 2 && alloc.scalar_type() == torch::kInt64, "alloc must be int64 [2]");
+  const int64_t C = votes.size(1);
+  const double* O = origin_vox.data_ptr<double>();
+  const int64_t* kd = keys.data_ptr<int64_t>();
+  const float* vd = votes.data_ptr<float>();
+  const int32_t* hd = hits.data_ptr<int32_t>();
+  TORCH_CHECK(P.C == C, "pool and votes disagree on the number of classes");
+  const float* pr = params.data_ptr<float>();
+  const float psi = pr[0], phi = pr[1], lmin = pr[2], lmax = pr[3], unl = pr[4];
+  int64_t* al = alloc.data_ptr<int64_t>();
+  const int64_t B3 = int64_t(1) << (3 * g.shift);
+  Allocator A{g.block_index, block_coords.data_ptr<int64_t>(), P, al[0], std::min(al[1], block_coords.size(0)), B3,
+              pr[5]};
+  TORCH_CHECK(A.capacity * B3 <= pool.size(0), "pool below capacity");
+  const int32_t fr = int32_t(frame);
+  const int64_t m = keys.size(0);
+  int64_t n_hit = 0, n_free = 0, clipped = 0;
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 64) reduction(+ : n_hit, clipped) if (m > 4096)
+  for (int64_t s = 0; s < m; ++s) {
+    if (hd[s] <= 0) continue;
+    const int64_t* key = kd + 3 * s;
+    if (g.cell(key[0], key[1], key[2]) < 0) {
+      clipped += hd[s];
+      continue;
+    }
+    const int64_t idx = A.index(g, key[0], key[1], key[2]);
+    if (idx < 0 || *P.stamp(idx) == fr) continue;
+    int64_t best = -1;
+    if (labelled) {
+      float top = 0.0f;
+      for (int64_t c = 0; c < C; ++c)
+        if (vd[s * C + c] > top) {
+          top = vd[s * C + c];
+          best = c;
+        }
+    }
+    float* hv = P.h(idx);
+    for (int64_t c = 0; c < C; ++c) {
+      const float inc = best < 0 ? unl : (c == best ? psi : phi);
+      hv[c] = std::min(std::max(hv[c] + inc, lmin), lmax);
+    }
+    *P.stamp(idx) = fr;
+    ++n_hit;
+  }
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 16) reduction(+ : n_free) if (m > 256)
+  for (int64_t s = 0; s < m; ++s) {
+    double E[3];
+    ray_end(O, kd + 3 * s, hd[s] > 0, range_vox, E);
+    segment_keys(O, E, [&](const int64_t* v) {
+      const int64_t idx = A.index(g, v[0], v[1], v[2]);
+      if (idx < 0) return;
+      int32_t* sp = P.stamp(idx);
+      int32_t seen = __atomic_load_n(sp, __ATOMIC_RELAXED);
+      if (seen == fr) return;
+      if (!__atomic_compare_exchange_n(sp, &seen, fr, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) return;
+      float* hv = P.h(idx);
+      for (int64_t c = 0; c < C; ++c) hv[c] = std::min(std::max(hv[c] + phi, lmin), lmax);
+      ++n_free;
+    });
+  }
+  al[0] = A.count;
+  auto out = torch::empty({4}, torch::kInt64);
+  int64_t* od = out.data_ptr<int64_t>();
+  od[0] = n_hit;
+  od[1] = n_free;
+  od[2] = clipped;
+  od[3] = A.overflow ? 1 : 0;
+  return out;
+}
+
+namespace {
+
+inline float occupancy_of(const float* hv, int64_t C) {
+  float top = hv[0];
+  for (int64_t c = 1; c < C; ++c) top = std::max(top, hv[c]);
+  float sum = 0.0f;
+  for (int64_t c = 0; c < C; ++c) sum += std::exp(hv[c] - top);
+  return top + std::log(sum);
+}
+
+// Walk one ray from O along unit D for entry distances <= tmax, stopping after the first occupied voxel.
+template <class Emit>
+inline void cast_one(const Grid& g, const Pool& P, float thr, const double* O, const double* D, double tmax,
+                     Emit&& emit) {
+  int64_t cur[3] = {int64_t(std::floor(O[0])), int64_t(std::floor(O[1])), int64_t(std::floor(O[2]))};
+  int step[3];
+  double tm[3], td[3];
+  for (int a = 0; a < 3; ++a) {
+    step[a] = D[a] > 0.0 ? 1 : (D[a] < 0.0 ? -1 : 0);
+    if (step[a] != 0) {
+      const double border = double(cur[a]) + (step[a] > 0 ? 1.0 : 0.0);
+      tm[a] = (border - O[a]) / D[a];
+      td[a] = 1.0 / std::fabs(D[a]);
+    } else {
+      tm[a] = BIG;
+      td[a] = BIG;
+    }
+  }
+  const int64_t cap = int64_t(3.0 * tmax) + 8;  // guards against a non-finite range
+  for (int64_t n = 0; n < cap; ++n) {
+    const int64_t idx = g.index(cur[0], cur[1], cur[2]);
+    const bool known = idx >= 0 && *P.stamp(idx) > 0;
+    const float L = known ? occupancy_of(P.h(idx), P.C) : 0.0f;
+    emit(cur, known ? idx : int64_t(-1), L);
+    if (known && L >= thr) break;
+    const int dim = argmin3(tm);
+    if (tm[dim] > tmax) break;
+    cur[dim] += step[dim];
+    tm[dim] += td[dim];
+  }
+}
+
+}  // namespace
+
+// Cast rays (origins, unit directions and ranges in voxel units). Returns offsets [R+1], keys [V, 3],
+// pool index [V] (-1: unknown) and occupancy log-odds [V] (0 for unknown voxels).
+std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, torch::Tensor tmax,
+                                     torch::Tensor block_index, torch::Tensor meta, torch::Tensor pool,
+                                     double threshold, int64_t threads) {
+  const Grid g = make_grid(block_index, meta);
+  const Pool P = make_pool(pool);
+  const int64_t R = origins.size(0);
+  const double* O = origins.data_ptr<double>();
+  const double* D = dirs.data_ptr<double>();
+  const double* T = tmax.data_ptr<double>();
+  const float thr = float(threshold);
+  auto offsets = torch::empty({R + 1}, torch::kInt64);
+  int64_t* off = offsets.data_ptr<int64_t>();
+  off[0] = 0;
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 32) if (R > 256)
+  for (int64_t r = 0; r < R; ++r) {
+    int64_t count = 0;
+    cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t*, int64_t, float) { ++count; });
+    off[r + 1] = count;
+  }
+  for (int64_t r = 0; r < R; ++r) off[r + 1] += off[r];
+  const int64_t V = off[R];
+  auto keys = torch::empty({V, 3}, torch::kInt64);
+  auto index = torch::empty({V}, torch::kInt64);
+  auto occ = torch::empty({V}, torch::kFloat32);
+  int64_t* kd = keys.data_ptr<int64_t>();
+  int64_t* id = index.data_ptr<int64_t>();
+  float* od = occ.data_ptr<float>();
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 32) if (R > 256)
+  for (int64_t r = 0; r < R; ++r) {
+    int64_t pos = off[r];
+    cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t* v, int64_t idx, float L) {
+      kd[3 * pos] = v[0];
+      kd[3 * pos + 1] = v[1];
+      kd[3 * pos + 2] = v[2];
+      id[pos] = idx;
+      od[pos] = L;
+      ++pos;
+    });
+  }
+  return {offsets, keys, index, occ};
+}
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif
+
+// The kernels release the GIL: the map may integrate in one thread while another optimises splats.
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  using release = pybind11::call_guard<pybind11::gil_scoped_release>;
+  m.def("frame_ends_depth", &frame_ends_depth, "End voxels of a depth image", release());
+  m.def("frame_ends_points", &frame_ends_points, "End voxels of a world point cloud", release());
+  m.def("apply_frame", &apply_frame, "Apply a frame's hits and free space", release());
+  m.def("cast_rays", &cast_rays, "Cast rays through the map", release());
+}
