@@ -51,7 +51,13 @@ class DepthNoiseConfig(PluginConfig):
         0.35, ge=0.0, le=1.0, description="Chance of a hole on a completely textureless pixel."
     )
     flying_pixels: bool = Field(True, description="Mix depths across depth edges (flying pixels).")
-    flying_probability: float = Field(0.5, ge=0.0, le=1.0, description="Chance an edge pixel flies.")
+    flying_probability: float = Field(0.3, ge=0.0, le=1.0, description="Chance an edge pixel flies.")
+    flying_between: float = Field(
+        0.3,
+        ge=0.0,
+        le=1.0,
+        description="Share of flying pixels between the surfaces (the rest take one side).",
+    )
     edge_threshold: float = Field(
         0.05, gt=0.0, description="Relative depth jump in a 3x3 window that marks a depth edge."
     )
@@ -133,7 +139,9 @@ def flying_pixels(depth: np.ndarray, cfg: DepthNoiseConfig, rng: np.random.Gener
 
     An edge pixel is a valid pixel whose 3x3 neighbourhood (valid pixels only) spans more than
     ``edge_threshold`` relative depth; with probability ``flying_probability`` its depth becomes
-    ``zmin + t * (zmax - zmin)``, ``t`` uniform in [0, 1].
+    ``zmin + t * (zmax - zmin)``: with chance ``flying_between`` ``t`` is uniform in [0, 1] (a
+    point hanging between the surfaces), otherwise it is 0 or 1 (the near or far side's depth
+    bleeding over the edge, the matching window's edge fattening).
     """
     valid = depth > 0
     big = np.where(valid, depth, np.inf)
@@ -142,7 +150,9 @@ def flying_pixels(depth: np.ndarray, cfg: DepthNoiseConfig, rng: np.random.Gener
     zmax = ndimage.maximum_filter(small, 3)
     edge = valid & ((zmax - zmin) > cfg.edge_threshold * depth)
     fly = edge & (rng.random(depth.shape, dtype=np.float32) < cfg.flying_probability)
-    t = rng.random(int(fly.sum()), dtype=np.float32)
+    n = int(fly.sum())
+    side = (rng.random(n) < 0.5).astype(np.float32)
+    t = np.where(rng.random(n) < cfg.flying_between, rng.random(n, dtype=np.float32), side)
     out = depth.copy()
     out[fly] = zmin[fly] + t * (zmax[fly] - zmin[fly])
     return out

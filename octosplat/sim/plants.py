@@ -292,18 +292,24 @@ def _leaves_at(
     return mesh, twigs, albedo
 
 
+def _leaves_inside(verts: np.ndarray, hulls: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> np.ndarray:
+    """[n] bool: leaves (vertices [n, V, 3]) with a vertex inside a fruit hull (centre, R, semi-axes)."""
+    bad = np.zeros(len(verts), bool)
+    for centre, R, radii in hulls:
+        local = (verts - centre) @ R / radii
+        bad |= (np.sum(local**2, axis=2) < 1.0).any(axis=1)
+    return bad
+
+
 def _drop_leaves_inside(
     mesh: Mesh, albedo: np.ndarray, fruits: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
 ) -> tuple[Mesh, np.ndarray]:
-    """Remove leaves any vertex of which lies inside a fruit's (inflated) ellipsoid."""
+    """Remove leaves any vertex of which lies inside one of the fruit hulls (centre, R, semi-axes)."""
     n = len(albedo)
     if n == 0 or not fruits:
         return mesh, albedo
     verts = mesh.vertices.reshape(n, -1, 3)
-    bad = np.zeros(n, bool)
-    for centre, R, radii in fruits:
-        local = (verts - centre) @ R / (radii * 1.25 + 0.005)
-        bad |= (np.sum(local**2, axis=2) < 1.0).any(axis=1)
+    bad = _leaves_inside(verts, fruits)
     keep = ~bad
     per_v, per_t = verts.shape[1], len(mesh.triangles) // n
     tris = mesh.triangles.reshape(n, per_t, 3)[keep] - (np.arange(n)[keep] * per_v)[:, None, None]
@@ -341,31 +347,61 @@ def _round_radial(t: M.SphereTemplate, n: int, ribs: float, rng: np.random.Gener
     return r
 
 
-def _ellipsoids_overlap(
-    centre: np.ndarray, radii: np.ndarray, fruits: list[tuple[np.ndarray, np.ndarray, np.ndarray]], gap: float
-) -> bool:
-    """Conservative test by bounding spheres: do two fruits come closer than ``gap``?"""
-    r = radii.max() * 1.12
-    return any(np.linalg.norm(centre - c) < r + rr.max() * 1.12 + gap for c, _, rr in fruits)
+@dataclass
+class _PlacedFruit:
+    """A fruit decided but not yet meshed: pose, semi-axes and its radial deformation.
+
+    Attributes:
+        centre: [3] body origin, metres.
+        R: [3, 3] body-to-plant rotation (body +z is the stem end).
+        radii: [3] semi-axes of the undeformed ellipsoid, metres.
+        radial: [V] radial factor per template vertex.
+        extents: [3] largest |coordinate| of the deformed surface along each body axis, metres.
+        bound: radius of the bounding sphere about ``centre``, metres.
+    """
+
+    centre: np.ndarray
+    R: np.ndarray
+    radii: np.ndarray
+    radial: np.ndarray
+    extents: np.ndarray
+    bound: float
+
+    @classmethod
+    def make(cls, t: M.SphereTemplate, centre, R, radii, radial) -> _PlacedFruit:
+        local = t.directions * radii * radial[:, None]
+        return cls(
+            centre, R, radii, radial, np.abs(local).max(axis=0), float(np.linalg.norm(local, axis=1).max())
+        )
+
+    def hull(self, pad: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(centre, R, semi-axes) of an ellipsoid enclosing the deformed surface, grown by ``pad`` m
+        (the 1.1 covers the corners of the blocky profile)."""
+        return self.centre, self.R, self.extents * 1.1 + pad
+
+    def clear_of(self, others: list[_PlacedFruit], gap: float) -> bool:
+        """Whether the bounding spheres stay ``gap`` m apart from every one of ``others``."""
+        return all(np.linalg.norm(self.centre - o.centre) >= self.bound + o.bound + gap for o in others)
 
 
 def _fruit_group(
-    kind_label: str,
-    centres: list,
-    rotations: list,
-    radii: list,
+    fruits: list[_PlacedFruit],
     labels: list[str],
     clusters: list[int],
-    radial_fn,
-    grid: tuple[int, int],
+    t: M.SphereTemplate,
     rng: np.random.Generator,
     gloss: float,
 ) -> ObjectGroup | None:
-    if not centres:
+    if not fruits:
         return None
-    t = M.sphere_template(*grid)
-    n = len(centres)
-    mesh = M.deformed_ellipsoids(t, np.array(centres), np.array(rotations), np.array(radii), radial_fn(t, n))
+    n = len(fruits)
+    mesh = M.deformed_ellipsoids(
+        t,
+        np.array([f.centre for f in fruits]),
+        np.array([f.R for f in fruits]),
+        np.array([f.radii for f in fruits]),
+        np.array([f.radial for f in fruits]),
+    )
     albedo = np.stack([_jitter(FRUIT_COLOURS[lab], 0.06, rng) for lab in labels])
     return ObjectGroup(
         kind="fruit",
@@ -460,35 +496,42 @@ def _grow_branch(
         _grow_branch(sk, end, d, length * rng.uniform(0.7, 0.85), radius * 0.72, level + 1, v, detail, rng, 2)
 
 
-def _place_pepper_fruits(sk: _Skeleton, v: PepperVariant, rng: np.random.Generator):
+def _place_pepper_fruits(sk: _Skeleton, v: PepperVariant, t: M.SphereTemplate, rng: np.random.Generator):
+    """Pendant fruits at the forks, each beside its fork, clear of stems and of one another."""
     stem_pts, stem_r = sk.stem_points()
-    placed: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    placed: list[_PlacedFruit] = []
     labels: list[str] = []
     for node, _ in sk.fork_nodes:
         if rng.random() > v.fruit_probability:
             continue
         length, width = rng.uniform(*v.fruit_length), rng.uniform(*v.fruit_width)
         radii = np.array([width / 2, width / 2 * rng.uniform(0.9, 1.0), length / 2])
+        radial = _pepper_radial(t, 1, rng)[0]
         for _ in range(8):
             az = rng.uniform(0, 2 * np.pi)
             out = np.array([np.cos(az), np.sin(az), 0.0])
-            offset = width / 2 + 0.012
-            drop = rng.uniform(0.015, 0.03)
-            centre = node + out * offset - UP * (drop + radii[2])
             tilt = rng.uniform(0.0, 0.35)
             axis = _unit(UP * np.cos(tilt) + out * np.sin(tilt))  # stem end up, leaning outwards
             R = M.axis_angle(np.cross(UP, axis) + 1e-9, [np.arccos(np.clip(axis @ UP, -1, 1))])[0]
             R = R @ M.rotation_z(rng.uniform(0, 2 * np.pi))
-            local = (stem_pts - centre) @ R / (radii * 1.15 + stem_r[:, None] + 0.004)
-            if np.any(np.sum(local**2, axis=1) < 1.0) or centre[2] - radii[2] < 0.06:
+            probe = _PlacedFruit.make(t, np.zeros(3), R, radii, radial)
+            offset = probe.extents[:2].max() + 0.012
+            drop = rng.uniform(0.015, 0.03)
+            fruit = _PlacedFruit.make(
+                t, node + out * offset - UP * (drop + probe.extents[2]), R, radii, radial
+            )
+            c, Rf, semi = fruit.hull(0.004)
+            local = (stem_pts - c) @ Rf / (semi + stem_r[:, None])
+            if np.any(np.sum(local**2, axis=1) < 1.0) or fruit.centre[2] - fruit.bound < 0.06:
                 continue
-            if _ellipsoids_overlap(centre, radii, placed, 0.004):
+            if not fruit.clear_of(placed, 0.004):
                 continue
-            placed.append((centre, R, radii))
+            placed.append(fruit)
             labels.append(_pick(v.fruit_kinds, rng))
-            top = centre + R[:, 2] * radii[2] * 0.85
-            sk.twigs.append((node, node + out * offset * 0.6 - UP * 0.005, 0.0045))
-            sk.twigs.append((node + out * offset * 0.6 - UP * 0.005, top, 0.005))
+            top = fruit.centre + R[:, 2] * fruit.extents[2] * 0.85
+            bend = node + out * offset * 0.6 - UP * 0.005
+            sk.twigs.append((node, bend, 0.0045))
+            sk.twigs.append((bend, top, 0.005))
             break
     return placed, labels
 
@@ -531,26 +574,16 @@ def grow_pepper(
         spread = rng.uniform(0.35, 0.55)
         d = tangent * np.cos(spread) + np.sin(spread) * (np.cos(a) * frame[:, 0] + np.sin(a) * frame[:, 1])
         _grow_branch(sk, path[-1], d, level_len, 0.0075, 1, v, detail, rng, 2)
-    fruits, labels = _place_pepper_fruits(sk, v, rng)
+    template = M.sphere_template(*detail.fruit_grid)
+    fruits, labels = _place_pepper_fruits(sk, v, template, rng)
     leaves, twigs, albedo = _leaves_at(sk.leaf_sites, v.leaf_length, v.leaf_colour, detail, rng)
     sk.twigs.extend(twigs)
-    leaves, albedo = _drop_leaves_inside(leaves, albedo, fruits)
+    leaves, albedo = _drop_leaves_inside(leaves, albedo, [f.hull(0.005) for f in fruits])
     per_leaf = (detail.leaf_grid[0] - 1) * (detail.leaf_grid[1] - 1) * 2
     leaf_group = ObjectGroup(
         "leaf", leaves, np.full(len(albedo), per_leaf, np.int64), albedo, texture=0.08, grain=0.12
     )
-    fruit_group = _fruit_group(
-        "fruit",
-        [f[0] for f in fruits],
-        [f[1] for f in fruits],
-        [f[2] for f in fruits],
-        labels,
-        list(range(len(fruits))),
-        lambda t, n, r=rng: _pepper_radial(t, n, r),
-        detail.fruit_grid,
-        rng,
-        gloss=0.5,
-    )
+    fruit_group = _fruit_group(fruits, labels, list(range(len(fruits))), template, rng, gloss=0.5)
     return _finish(v.name, [_stem_group(sk, v.stem_colour, detail, rng), leaf_group, fruit_group])
 
 
@@ -602,6 +635,56 @@ def _pack_truss(
     return pos
 
 
+def _truss_fruits(
+    anchor: np.ndarray,
+    direction: np.ndarray,
+    radii: np.ndarray,
+    radial: np.ndarray,
+    t: M.SphereTemplate,
+    obstacles: np.ndarray,
+    clearance: np.ndarray,
+    rng: np.random.Generator,
+) -> list[_PlacedFruit]:
+    """One truss of touching fruits clear of ``obstacles`` [P, 3] (each with its ``clearance``).
+
+    Fruits that would cut an obstacle are dropped and the rest packed again (three rounds), and
+    only the fruits connected to the truss's first fruit by touching chains are kept.
+    """
+    keep = np.arange(len(radii))
+    placed: list[_PlacedFruit] = []
+    for _ in range(3):
+        bound = radii[keep] * radial[keep].max(axis=1)  # the ribs reach beyond the equatorial radius
+        centres = _pack_truss(anchor, direction, bound, rng)
+        placed, ok = [], []
+        for c, i in zip(centres, keep):
+            r = radii[i]
+            ax = np.array([r, r, r * rng.uniform(0.8, 0.9)])
+            R = (
+                M.rotation_z(rng.uniform(0, 2 * np.pi))
+                @ M.axis_angle(rng.normal(size=3) + 1e-9, [rng.uniform(0, 0.3)])[0]
+            )
+            fruit = _PlacedFruit.make(t, c, R, ax, radial[i])
+            near = np.sum((obstacles - c) ** 2, axis=1) < (fruit.bound + clearance + 0.002) ** 2
+            ok.append(not near.any() and c[2] - fruit.bound >= 0.05)
+            placed.append(fruit)
+        if all(ok) or not any(ok):
+            break
+        keep = keep[np.array(ok)]
+    placed = [f for f, good in zip(placed, ok) if good]
+    if not placed:
+        return []
+    connected, frontier = {0}, [0]
+    while frontier:  # fruits reachable from the first one through gaps under 3 mm
+        i = frontier.pop()
+        for j in range(len(placed)):
+            if j not in connected and np.linalg.norm(placed[i].centre - placed[j].centre) < (
+                placed[i].bound + placed[j].bound + 0.003
+            ):
+                connected.add(j)
+                frontier.append(j)
+    return [placed[i] for i in sorted(connected)]
+
+
 def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FULL_DETAIL) -> Plant:
     """A truss tomato: single stem, compound leaves of ``v.leaflets`` leaflets, touching clusters."""
     height = rng.uniform(*v.height)
@@ -650,30 +733,6 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
                 )
         if i in truss_nodes:
             truss_specs.append((p, -out, len(truss_specs)))
-    # trusses emerge between leaves on the other side, hang outwards and down
-    fruits: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    labels, clusters = [], []
-    stem_pts, stem_r = sk.stem_points()
-    for p, out, cid in truss_specs:
-        n = int(rng.integers(v.truss_size[0], v.truss_size[1] + 1))
-        radii = rng.uniform(*v.fruit_radius, n)
-        ped_end = p + out * rng.uniform(0.05, 0.08) - UP * 0.03
-        sk.twigs.append((p, ped_end, 0.003))
-        centres = _pack_truss(ped_end, out * 0.8 - UP * 0.6, radii, rng)
-        kind = _pick(v.fruit_kinds, rng)
-        for c, r in zip(centres, radii):
-            ax = np.array([r, r, r * rng.uniform(0.8, 0.9)])
-            R = (
-                M.rotation_z(rng.uniform(0, 2 * np.pi))
-                @ M.axis_angle(rng.normal(size=3) + 1e-9, [rng.uniform(0, 0.3)])[0]
-            )
-            local = (stem_pts - c) / (r * 1.2 + stem_r[:, None])
-            if np.any(np.sum(local**2, axis=1) < 1.0) or c[2] - r < 0.05:
-                continue
-            fruits.append((c, R, ax))
-            labels.append(kind)
-            clusters.append(cid)
-            sk.twigs.append((ped_end, c + R[:, 2] * ax[2] * 0.9, 0.0018))
     frames = np.array([s[0] for s in leaflet_sites])
     origins = np.array([s[1] for s in leaflet_sites])
     size = np.array([s[2] for s in leaflet_sites])
@@ -689,6 +748,33 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
         *detail.leaf_grid,
         taper=(0.5, 0.9),
     )
+    # trusses emerge between leaves on the other side and hang outwards and down; a fruit that
+    # would cut a stem is left out, a leaflet that would cut a fruit is folded away (collapsed
+    # to its base point, so that every compound leaf keeps its triangle count)
+    template = M.sphere_template(*detail.small_fruit_grid)
+    fruits: list[_PlacedFruit] = []
+    labels, clusters = [], []
+    obstacles, clearance = sk.stem_points()
+    for p, out, cid in truss_specs:
+        n = int(rng.integers(v.truss_size[0], v.truss_size[1] + 1))
+        radii = rng.uniform(*v.fruit_radius, n)
+        radial = _round_radial(template, n, 0.03, rng)
+        ped_end = p + out * rng.uniform(0.05, 0.08) - UP * 0.03
+        sk.twigs.append((p, ped_end, 0.003))
+        kind = _pick(v.fruit_kinds, rng)
+        truss = _truss_fruits(
+            ped_end, out * 0.8 - UP * 0.6, radii, radial, template, obstacles, clearance, rng
+        )
+        for fruit in truss:
+            fruits.append(fruit)
+            labels.append(kind)
+            clusters.append(cid)
+            sk.twigs.append((ped_end, fruit.centre + fruit.R[:, 2] * fruit.radii[2] * 0.9, 0.0018))
+    if fruits:
+        lv = blades.vertices.reshape(nl, -1, 3)
+        folded = _leaves_inside(lv, [f.hull(0.003) for f in fruits])
+        lv[folded] = lv[folded, :1]
+        blades = Mesh(lv.reshape(-1, 3), blades.triangles)
     per_leaflet = (detail.leaf_grid[0] - 1) * (detail.leaf_grid[1] - 1) * 2
     # every compound leaf is one object: its leaflets are consecutive in the batch
     per_leaf = per_leaflet * v.leaflets
@@ -697,18 +783,7 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
     leaf_group = ObjectGroup(
         "leaf", blades, np.full(n_leaves, per_leaf, np.int64), albedo, texture=0.08, grain=0.12
     )
-    fruit_group = _fruit_group(
-        "fruit",
-        [f[0] for f in fruits],
-        [f[1] for f in fruits],
-        [f[2] for f in fruits],
-        labels,
-        clusters,
-        lambda t, n, r=rng: _round_radial(t, n, 0.03, r),
-        detail.small_fruit_grid,
-        rng,
-        gloss=0.7,
-    )
+    fruit_group = _fruit_group(fruits, labels, clusters, template, rng, gloss=0.7)
     return _finish(v.name, [_stem_group(sk, v.stem_colour, detail, rng), leaf_group, fruit_group])
 
 

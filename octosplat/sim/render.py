@@ -17,8 +17,8 @@ import numpy as np
 import open3d as o3d
 import torch
 
+from octosplat.core import native
 from octosplat.core.errors import ValidationError
-from octosplat.core.native import load_extension
 from octosplat.core.types import CameraIntrinsics, check_rigid
 from octosplat.sim.world import WorldMesh
 
@@ -182,13 +182,22 @@ class Renderer:
         Raises:
             ValidationError: naming ``intrinsics`` or ``T_world_cam`` for a malformed camera.
         """
+        rays, hits = self.cast(intrinsics, T_world_cam, native)
+        rgb, depth, inst, labels = self.shade(rays, hits, native)
+        H, W = intrinsics.height, intrinsics.width
+        return RenderResult(
+            rgb.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), labels.reshape(H, W)
+        )
+
+    def cast(
+        self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray, native: bool | None = None
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Rays [H * W, 6] of the camera and what they hit: t_hit [P], triangle [P] int32 (-1 for
+        none), face normal [P, 3], barycentric uv [P, 2]."""
         if not isinstance(intrinsics, CameraIntrinsics):
             raise ValidationError("intrinsics", type(intrinsics).__name__, "a CameraIntrinsics")
         T = check_rigid(T_world_cam, "T_world_cam")
-        H, W = intrinsics.height, intrinsics.width
-        kernel = _kernel() if native is not False else None
-        if native and kernel is None:
-            raise RuntimeError(f"the simulator's shading kernel is unavailable: {_KERNEL_ERROR[0]}")
+        kernel = _pick_kernel(native)
         dirs = self._rays(intrinsics)
         R, origin = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
         if kernel is not None:
@@ -204,21 +213,24 @@ class Renderer:
             out["primitive_normals"].numpy(),
             out["primitive_uvs"].numpy(),
         )
-        if kernel is not None:
-            tb = self._tables_torch
-            res = kernel.shade(
-                *(torch.from_numpy(np.ascontiguousarray(a)) for a in hits),
-                torch.from_numpy(rays),
-                *tb,
-                float(self.lighting.sun),
-                *self._sky_torch,
-            )
-            rgb, depth, inst, labels = (r.numpy() for r in res)
-        else:
-            rgb, depth, inst, labels = shade_reference(*hits, rays, self.tables, self.lighting)
-        return RenderResult(
-            rgb.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), labels.reshape(H, W)
+        return rays, hits
+
+    def shade(
+        self, rays: np.ndarray, hits: tuple[np.ndarray, ...], native: bool | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Flat rgb [P, 3] uint8, depth [P], instances [P] and labels [P] of cast rays."""
+        kernel = _pick_kernel(native)
+        if kernel is None:
+            return shade_reference(*hits, rays, self.tables, self.lighting)
+        res = kernel.shade(
+            *(torch.from_numpy(np.ascontiguousarray(a)) for a in hits),
+            torch.from_numpy(rays),
+            *self._tables_torch,
+            float(self.lighting.sun),
+            *self._sky_torch,
         )
+        rgb, depth, inst, labels = (r.numpy() for r in res)
+        return rgb, depth, inst, labels
 
 
 @dataclass
@@ -389,15 +401,35 @@ def shade_reference(
     return rgb8, depth, inst, labels
 
 
+KERNEL_NAME = "sim_shade"
+KERNEL_SOURCES = [Path(__file__).parent / "kernels" / "shade.cpp"]
 _KERNEL: list = []
 _KERNEL_ERROR: list[str] = [""]
+
+
+def build_native():
+    """Compile (or load from the cache) the simulator's shading kernel."""
+    return native.load_extension(KERNEL_NAME, KERNEL_SOURCES)
+
+
+native.register_kernel(KERNEL_NAME, build_native)
+
+
+def _pick_kernel(native: bool | None):
+    """The kernel for ``native`` = True (required), None (if it builds) or False (never)."""
+    if native is False:
+        return None
+    kernel = _kernel()
+    if native and kernel is None:
+        raise RuntimeError(f"the simulator's shading kernel is unavailable: {_KERNEL_ERROR[0]}")
+    return kernel
 
 
 def _kernel():
     """The compiled shading kernel, or None when it cannot be built (logged once)."""
     if not _KERNEL:
         try:
-            _KERNEL.append(load_extension("sim_shade", [Path(__file__).parent / "kernels" / "shade.cpp"]))
+            _KERNEL.append(build_native())
         except RuntimeError as e:
             log.warning("simulator shading kernel unavailable, using the numpy path: %s", e)
             _KERNEL_ERROR[0] = str(e)
