@@ -58,6 +58,7 @@ class BackboneConformance:
         config_overrides: config fields applied to every backbone the kit builds.
         width, height, num_frames: size and count of the toy frames.
         iterations: mapping iterations per frame in the smoke tests.
+        device: torch device the backbones are built on (``BuildContext.device``).
     """
 
     backbone_name: ClassVar[str] = ""
@@ -66,6 +67,7 @@ class BackboneConformance:
     height: ClassVar[int] = 48
     num_frames: ClassVar[int] = 3
     iterations: ClassVar[int] = 6
+    device: ClassVar[str] = "cpu"
 
     # ------------------------------------------------------------------ helpers to override
     def make_frames(self) -> list[Frame]:
@@ -82,7 +84,8 @@ class BackboneConformance:
 
     def make_backbone(self, seed: int = 0, **overrides: Any) -> GaussianBackbone:
         """A backbone built as the pipeline builds it: ``cls(config, context)``."""
-        return self.backbone_class()(self.make_config(**overrides), BuildContext(seed=seed))
+        context = BuildContext(seed=seed, device=self.device)
+        return self.backbone_class()(self.make_config(**overrides), context)
 
     def mapped(self, backbone: GaussianBackbone, frames: list[Frame] | None = None) -> GaussianBackbone:
         """``backbone`` after adding ``frames`` with ``iterations`` mapping steps each."""
@@ -155,7 +158,7 @@ class BackboneConformance:
         backbone = self.mapped(self.make_backbone(), frames[:1])
         probs = backbone.semantic_probs()
         assert tuple(probs.shape) == (backbone.num_gaussians, NUM_CLASSES)
-        assert torch.allclose(probs.sum(1), torch.ones(len(probs)), atol=1e-5)
+        assert torch.allclose(probs.sum(1), torch.ones_like(probs[:, 0]), atol=1e-5)
         per_label = [len(backbone.points(int(c))) for c in SemanticClass]
         assert sum(per_label) == backbone.num_gaussians
         assert per_label[int(SemanticClass.FRUIT)] > 0, (
@@ -283,7 +286,7 @@ class BackboneConformance:
     def test_remove_gaussians_keeps_fields_aligned(self, frames: list[Frame]) -> None:
         backbone = self.mapped(self.make_backbone(), frames[:1])
         n = backbone.num_gaussians
-        mask = torch.zeros(n, dtype=torch.bool)
+        mask = torch.zeros(n, dtype=torch.bool, device=backbone.store.device)
         mask[::2] = True
         keep_means = backbone.store["means"].detach()[~mask].clone()
         assert backbone.remove_gaussians(mask) == int(mask.sum())

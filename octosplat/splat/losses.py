@@ -27,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from octosplat.core import native
 from octosplat.core.errors import ValidationError
 from octosplat.core.native import load_extension
 
@@ -142,13 +143,28 @@ def _blur(x: Tensor, window: Tensor) -> Tensor:
     return _GaussianBlur.apply(x, window)
 
 
+KERNEL_NAME = "octosplat_ssim"
+
+
+def build_ssim_kernel() -> Any:
+    """Compile (first call) and load the SSIM extension.
+
+    Raises:
+        RuntimeError: when it cannot be built (the message holds the compiler's last lines).
+    """
+    return load_extension(KERNEL_NAME, [CSRC / "ssim.cpp"])
+
+
+native.register_kernel(KERNEL_NAME, build_ssim_kernel)
+
+
 def _ssim_kernel() -> Any:
     """The compiled SSIM extension, or None (logged once) when it cannot be built here."""
     global _KERNEL_ERROR
     if _KERNEL_ERROR is not None:
         return None
     try:
-        return load_extension("octosplat_ssim", [CSRC / "ssim.cpp"])
+        return build_ssim_kernel()
     except RuntimeError as e:
         _KERNEL_ERROR = str(e)
         log.warning("the compiled SSIM kernel is unavailable, using the PyTorch reference: %s", e)
