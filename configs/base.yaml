@@ -9,7 +9,7 @@ camera:                      # RGB-D camera on the arm's flange (640x480, as in 
 
 segmenter:
   type: noisy_oracle         # object-level segmentation noise, P = 0.7 correct
-  p: 0.7
+  p_correct: 0.7
 
 occupancy:                   # low-resolution semantic OctoMap for planning
   type: semantic_voxels

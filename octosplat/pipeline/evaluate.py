@@ -63,7 +63,9 @@ def evaluate(config: Any, c: Components) -> Evaluation:
     truth = c.scene.ground_truth() if hasattr(c.scene, "ground_truth") else None
     if truth is not None and cfg.enabled:
         rec = reconstruction_metrics(ev.fruit_points, np.asarray(truth.points), cfg.threshold)
-        m.update({k: rec.as_dict()[k] for k in ("chamfer_m", "precision", "recall", "f1")})
+        d = rec.as_dict()
+        m.update({"chamfer_m": d["chamfer"], "precision": d["precision"], "recall": d["recall"], "f1": d["f1"]})
+        m["num_fruit_points"] = int(rec.num_pred)
     else:
         m.update({"chamfer_m": None, "precision": None, "recall": None, "f1": None})
     ev.phenotyping = phenotype(ev.fruit_points, cfg.phenotyping)

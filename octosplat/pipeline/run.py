@@ -121,7 +121,7 @@ class RunFolder:
     ) -> dict:
         """metrics.json, timings.csv, PLYs, fruits.csv and report.md; returns the metrics."""
         from octosplat.eval.phenotyping import write_fruits_csv
-        from octosplat.splat.export import write_points_ply
+        from octosplat.splat.export import write_point_cloud_ply
 
         rows = loop.timings
         per_vp = summarize(rows)
@@ -141,7 +141,7 @@ class RunFolder:
             write_csv(self.dir / "timings.csv", rows)
         if c.backbone is not None and config.output.gaussians_ply and hasattr(c.backbone, "export_ply"):
             c.backbone.export_ply(self.dir / "gaussians.ply")
-        write_points_ply(self.dir / "fruit_points.ply", ev.fruit_points)
+        write_point_cloud_ply(self.dir / "fruit_points.ply", ev.fruit_points)
         write_fruits_csv(self.dir / "fruits.csv", ev.phenotyping)
         if config.output.report:
             self._report(config, c, loop, ev, metrics, per_vp)
