@@ -210,10 +210,9 @@ class GaussianBackbone(SplatBackbone):
         self.config: BackboneConfig = config
         self.device = torch.device(self.context.device)
         self.store = GaussianStore(self.fields(), device=self.device)
-        if self.semantic_key not in self.store:
-            raise ValidationError(
-                f"{self.name}.semantic_key", self.semantic_key, "one of the backbone's fields"
-            )
+        for key in ("means", self.semantic_key):
+            if key not in self.store:
+                raise ValidationError(f"{self.name}.fields", sorted(self.store), f"a field named {key!r}")
         self.keyframes: list[Keyframe] = []
         self.stats = MappingStats()
         self.scene_radius: float | None = None
@@ -340,7 +339,7 @@ class GaussianBackbone(SplatBackbone):
         """
         iterations = self.config.iterations if iterations is None else int(iterations)
         t0 = time.perf_counter()
-        sums: dict[str, float] = {}
+        sums: dict[str, Tensor] = {}
         done = skipped = pruned = 0
         if not self.keyframes:
             iterations = 0
@@ -354,14 +353,14 @@ class GaussianBackbone(SplatBackbone):
             else:
                 done += 1
                 for k, v in values.items():
-                    sums[k] = sums.get(k, 0.0) + v
+                    sums[k] = sums[k] + v if k in sums else v
             pruned += self._maybe_prune(self._view_iteration)
             self._view_iteration += 1
             if self.config.debug:
                 self.check_finite()
         self.stats.iterations += done
         self.stats.skipped_steps += skipped
-        out = {k: v / done for k, v in sums.items()} if done else {}
+        out = {k: float(v) / done for k, v in sums.items()}
         out.update(
             iterations=float(done),
             skipped=float(skipped),
@@ -409,8 +408,9 @@ class GaussianBackbone(SplatBackbone):
             self._targets[index] = targets
         return targets
 
-    def _mapping_step(self, index: int) -> dict[str, float] | None:
-        """One render + loss + backward + Adam step on keyframe ``index``; None when skipped."""
+    def _mapping_step(self, index: int) -> dict[str, Tensor] | None:
+        """One render + loss + backward + Adam step on keyframe ``index``; the loss values
+        (detached scalars), or None when the step was skipped."""
         if self.num_gaussians == 0:
             return None
         keyframe = self.keyframes[index]
@@ -423,7 +423,8 @@ class GaussianBackbone(SplatBackbone):
         if not loss.requires_grad:
             return None
         if not bool(torch.isfinite(loss)):
-            log.warning("non-finite mapping loss %s on keyframe %d; step skipped", values, keyframe.frame_id)
+            shown = {k: float(v) for k, v in values.items()}
+            log.warning("non-finite mapping loss %s on keyframe %d; step skipped", shown, keyframe.frame_id)
             self.store.zero_grad()
             return None
         loss.backward()
@@ -434,7 +435,7 @@ class GaussianBackbone(SplatBackbone):
         self.store.step()
         self.store.zero_grad()
         values = {f"loss/{k}": v for k, v in values.items()}
-        values["loss"] = float(loss.detach())
+        values["loss"] = loss.detach()
         return values
 
     def check_finite(self) -> None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
 
 from torch import Tensor
 
@@ -130,14 +129,14 @@ class LossTerm:
 
 def total_loss(
     terms: Mapping[str, LossTerm], view: RenderedView, targets: MappingTargets
-) -> tuple[Tensor, dict[str, float]]:
+) -> tuple[Tensor, dict[str, Tensor]]:
     """Weighted sum of the terms with a non-zero weight, and each term's unweighted value.
 
     Returns:
-        (total loss tensor, {term name: value as float}).
+        (total loss tensor, {term name: detached scalar tensor}).
     """
     total: Tensor | None = None
-    values: dict[str, Any] = {}
+    values: dict[str, Tensor] = {}
     for name, term in terms.items():
         if term.weight == 0.0:
             continue
@@ -146,4 +145,4 @@ def total_loss(
         total = term.weight * value if total is None else total + term.weight * value
     if total is None:
         total = view.rgb.sum() * 0.0
-    return total, {k: float(v) for k, v in values.items()}
+    return total, values

@@ -171,7 +171,7 @@ class GaussianStore:
     def gradients_finite(self) -> bool:
         """Whether every existing gradient is finite (no NaN, no inf)."""
         grads = [p.grad for p in (self._tensors[n] for n in self.parameter_names) if p.grad is not None]
-        return all(bool(torch.isfinite(g).all()) for g in grads)
+        return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
 
     def nonfinite_fields(self) -> list[str]:
         """Names of floating fields that hold NaN or inf values."""
