@@ -10,8 +10,8 @@ Obstacles, and how the first views get through an unknown world:
     * unknown voxels count only within ``unknown_margin`` of an occupied voxel, where unseen
       leaves and stems of an observed plant may hide. Before anything is observed no unknown
       voxel lies near an occupied one, so the bootstrap views pass; once a plant is seen, its
-      unobserved inside blocks motion. Set ``unknown_margin`` large to treat every unknown voxel
-      as an obstacle;
+      unobserved inside blocks motion. A large ``unknown_margin`` makes every unknown voxel an
+      obstacle as soon as anything has been observed;
     * the space the arm occupies now is free whatever the map says: within ``free_radius`` of
       any checked point of the current configuration nothing collides. The arm is there, so
       what the map puts there is foliage it already touches or noise; without this a camera

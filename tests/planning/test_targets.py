@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 from octosplat.core.errors import ValidationError
-from octosplat.planning.targets import TargetConfig, cluster_targets, targets_from_gaussians
+from octosplat.planning.targets import (
+    TargetConfig,
+    cluster_targets,
+    targets_from_gaussians,
+    targets_from_occupancy,
+)
 
 
 def _blob(rng, centre, n, radius=0.03):
@@ -87,3 +92,29 @@ def test_shape_errors_name_the_field():
 def test_empty_input_gives_no_targets():
     assert targets_from_gaussians(np.zeros((0, 3)), np.zeros((0, 3))) == []
     assert cluster_targets(np.zeros((0, 3)), 0.02, 10) == []
+
+
+def test_occupancy_only_targets_from_fruit_voxels():
+    from octosplat.core.geometry import look_at
+    from octosplat.core.types import CameraIntrinsics, Frame, SemanticClass
+    from octosplat.plugins import get_registry
+
+    cls = get_registry().get("occupancy", "semantic_voxels")
+    occ = cls(cls.Config(resolution=0.02))
+    K = CameraIntrinsics.from_fov(64, 48, 60.0)
+    T = look_at(np.array([0.0, 0.0, 0.5]), np.array([1.0, 0.0, 0.5]))
+    depth = np.full((48, 64), 0.6, np.float32)  # a wall 0.6 m ahead ...
+    labels = np.full((48, 64), int(SemanticClass.LEAF), np.int64)
+    labels[8:20, 6:18] = int(SemanticClass.FRUIT)  # ... with two fruit patches on it
+    labels[28:42, 40:56] = int(SemanticClass.FRUIT)
+    frame = Frame(
+        np.zeros((48, 64, 3), np.uint8), depth, K, T, labels=labels, confidence=np.ones((48, 64), np.float32)
+    )
+    for _ in range(3):
+        occ.integrate(frame)
+    targets = targets_from_occupancy(occ)
+    assert len(targets) == 2
+    fruit_pts = frame.backproject(labels == int(SemanticClass.FRUIT))
+    left = fruit_pts[fruit_pts[:, 1] > 0]  # image left is world +y here
+    assert any(np.linalg.norm(t.centroid - left.mean(axis=0)) < 0.03 for t in targets)
+    assert all(t.num_points >= TargetConfig().occupancy_min_samples for t in targets)
