@@ -84,14 +84,22 @@ def _collect(
     one = np.float32(1.0)
     for idx in np.flatnonzero(valid):
         P = [float(p[idx, a]) * inv_res for a in range(3)]
-        if not all(abs(v) < float((1 << 20) - 2) for v in P):
-            continue
-        key = (math.floor(P[0]), math.floor(P[1]), math.floor(P[2]))
-        r2 = 0.0
-        for a in range(3):
-            c = (float(key[a]) + 0.5) - O[a]
-            r2 = r2 + c * c
-        hit = r2 <= R * R
+        if all(abs(v) < float((1 << 20) - 2) for v in P):
+            key = (math.floor(P[0]), math.floor(P[1]), math.floor(P[2]))
+            r2 = 0.0
+            for a in range(3):
+                c = (float(key[a]) + 0.5) - O[a]
+                r2 = r2 + c * c
+            hit = r2 <= R * R
+        else:  # too far to have a key: keyed by the voxel where its ray reaches R
+            dv = [P[a] - O[a] for a in range(3)]
+            scale = max(abs(v) for v in dv)
+            if not (scale > 0.0 and math.isfinite(scale)):
+                continue
+            dv = [v / scale for v in dv]
+            n = math.sqrt((dv[0] * dv[0] + dv[1] * dv[1]) + dv[2] * dv[2])
+            key = tuple(math.floor(O[a] + (dv[a] / n) * R) for a in range(3))
+            hit = False
         n_valid += 1
         n_beyond += not hit
         slot = keys.get(key)

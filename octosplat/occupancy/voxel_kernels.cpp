@@ -241,19 +241,38 @@ struct KeyTable {
 };
 
 // Classify one world point p (metres): kind 0 invalid, 1 hit (its voxel centre lies within range R of the
-// origin O, both in voxel units), 2 beyond range (its ray stops at R). Keys beyond the packable range are invalid.
-inline int8_t classify(const double* p, const double* O, double inv_res, double R2, int64_t* packed) {
+// origin O, both in voxel units), 2 beyond range (its ray stops at R). A finite point too far away to have a
+// key is keyed by the voxel where its ray reaches R instead (same ray, up to a fraction of a voxel).
+inline int8_t classify(const double* p, const double* O, double inv_res, double R, int64_t* packed) {
   int64_t key[3];
+  double P[3];
+  bool representable = true;
+  for (int a = 0; a < 3; ++a) {
+    if (!std::isfinite(p[a])) return 0;
+    P[a] = p[a] * inv_res;
+    representable = representable && std::fabs(P[a]) < double(KEY_OFFSET - 2);
+  }
+  if (!representable) {
+    double dv[3], scale = 0.0;
+    for (int a = 0; a < 3; ++a) {
+      dv[a] = P[a] - O[a];
+      scale = std::max(scale, std::fabs(dv[a]));
+    }
+    if (!(scale > 0.0 && std::isfinite(scale))) return 0;
+    for (int a = 0; a < 3; ++a) dv[a] = dv[a] / scale;
+    const double n = std::sqrt((dv[0] * dv[0] + dv[1] * dv[1]) + dv[2] * dv[2]);
+    for (int a = 0; a < 3; ++a) key[a] = int64_t(std::floor(O[a] + (dv[a] / n) * R));
+    *packed = pack_key(key[0], key[1], key[2]);
+    return 2;
+  }
   double r2 = 0.0;
   for (int a = 0; a < 3; ++a) {
-    const double P = p[a] * inv_res;
-    if (!(std::fabs(P) < double(KEY_OFFSET - 2))) return 0;
-    key[a] = int64_t(std::floor(P));
+    key[a] = int64_t(std::floor(P[a]));
     const double c = (double(key[a]) + 0.5) - O[a];
     r2 = r2 + c * c;
   }
   *packed = pack_key(key[0], key[1], key[2]);
-  return r2 <= R2 ? 1 : 2;
+  return r2 <= R * R ? 1 : 2;
 }
 
 // Per-point classification of a frame, filled in parallel by the callers.
@@ -348,7 +367,7 @@ std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor l
   const double* t = T.data_ptr<double>();
   const double o[3] = {t[3], t[7], t[11]};
   const double O[3] = {o[0] * inv_res, o[1] * inv_res, o[2] * inv_res};
-  const double R = max_range * inv_res, R2 = R * R;
+  const double R = max_range * inv_res;
   std::vector<double> xs(W);
   for (int64_t u = 0; u < W; ++u) xs[u] = ((double(u) + 0.5) - k[2]) / k[0];
   PointKeys pk(n);
@@ -366,7 +385,7 @@ std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor l
       const double x = xs[u] * z, y = ys * z;
       double p[3];
       for (int a = 0; a < 3; ++a) p[a] = o[a] + ((t[4 * a] * x + t[4 * a + 1] * y) + t[4 * a + 2] * z);
-      pk.kind[idx] = classify(p, O, inv_res, R2, &pk.packed[idx]);
+      pk.kind[idx] = classify(p, O, inv_res, R, &pk.packed[idx]);
     }
   }
   return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
@@ -384,11 +403,11 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
   const double* pp = points.data_ptr<double>();
   const double* op = origin.data_ptr<double>();
   const double O[3] = {op[0] * inv_res, op[1] * inv_res, op[2] * inv_res};
-  const double R = max_range * inv_res, R2 = R * R;
+  const double R = max_range * inv_res;
   PointKeys pk(n);
 #pragma omp parallel for num_threads(threads) schedule(static) if (n > 20000)
   for (int64_t idx = 0; idx < n; ++idx) {
-    pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R2, &pk.packed[idx]);
+    pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R, &pk.packed[idx]);
   }
   return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
 }
