@@ -168,6 +168,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Reproduce the paper's tables on the embedded benchmark."""
+    from octosplat.pipeline.bench import bench
+    from octosplat.pipeline.bench_report import targets
+
+    data = bench(args.out, scenes=args.scenes, configs=args.configs, timeout=args.timeout)
+    print(f"bench: {args.out}/bench.json, {args.out}/report.md")
+    for claim, ok, detail in targets(data):
+        mark = {True: "met", False: "NOT met", None: "not measured"}[ok]
+        print(f"  [{mark}] {claim}: {detail}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, including sub-commands added by plugins."""
     parser = argparse.ArgumentParser(
@@ -215,6 +228,15 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
     rp.add_argument("--out", help="Run folder (default: output.dir of the config).")
     rp.set_defaults(func=cmd_replay)
+
+    b = sub.add_parser("bench", help="Reproduce the paper's tables on the embedded benchmark.")
+    b.add_argument(
+        "--scenes", type=int, default=1, help="Scenes (of 30: rows 1-6 x replicas 1-5); 30 = full."
+    )
+    b.add_argument("--out", default="runs/bench", help="Bench folder (finished experiments are reused).")
+    b.add_argument("--configs", help="Folder with bench.yaml and bench_octomap_*.yaml (default: configs/).")
+    b.add_argument("--timeout", type=float, default=None, help="Seconds allowed per experiment.")
+    b.set_defaults(func=cmd_bench)
 
     doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")
     doc.add_argument("--build", action="store_true", help="Compile every CPU kernel now.")

@@ -64,7 +64,9 @@ def evaluate(config: Any, c: Components) -> Evaluation:
     if truth is not None and cfg.enabled:
         rec = reconstruction_metrics(ev.fruit_points, np.asarray(truth.points), cfg.threshold)
         d = rec.as_dict()
-        m.update({"chamfer_m": d["chamfer"], "precision": d["precision"], "recall": d["recall"], "f1": d["f1"]})
+        m.update(
+            {"chamfer_m": d["chamfer"], "precision": d["precision"], "recall": d["recall"], "f1": d["f1"]}
+        )
         m["num_fruit_points"] = int(rec.num_pred)
     else:
         m.update({"chamfer_m": None, "precision": None, "recall": None, "f1": None})

@@ -271,8 +271,14 @@ class ActiveMapper:
                 self._next_waypoint()
                 return True
         vp = s.queue.pop(0)
-        with timing.phase("execution"):
-            frame = self.c.executor.execute(vp)
+        try:
+            with timing.phase("execution"):
+                frame = self.c.executor.execute(vp)
+        except ValidationError as e:
+            s.count("rejected_frames")
+            s.failures += 1
+            log.warning("frame rejected: %s", e)
+            return True
         if frame is None:
             s.count("failed_motions")
             s.failures += 1

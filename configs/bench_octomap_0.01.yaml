@@ -1,0 +1,8 @@
+# yaml-language-server: $schema=../octosplat.schema.json
+# The bench's semantic-occupancy baseline at 0.01 m, same mission as bench.yaml.
+extends: bench.yaml
+
+occupancy:
+  resolution: 0.01
+
+backbone: null

@@ -1,0 +1,289 @@
+"""The bench's report.md: the paper's tables with our numbers beside them, targets, F1 figure."""
+
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from PIL import Image, ImageDraw
+
+from octosplat.io.atomic import write_text
+from octosplat.pipeline.bench import RECON, VIEWS
+
+PAPER_NAMES = {
+    "octomap_0.01m": "semantic_octomap_0.01m",
+    "sgs": "sgs",
+    "sgs_ours": "sgs_ours",
+    "surfel2d": "surfel2d",
+    "surfel2d_ours": "surfel2d_ours",
+    "gs3lam": "gs3lam",
+    "gs3lam_ours": "gs3lam_ours",
+}
+
+
+def paper_tables() -> dict:
+    """The paper's tables (mean, std) as shipped in ``octosplat/data/paper_tables.json``."""
+    return json.loads(resources.files("octosplat.data").joinpath("paper_tables.json").read_text())
+
+
+def _fmt(v: Any, digits: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (list, tuple)) and len(v) == 2:
+        return f"{v[0]:.{digits}f} ± {v[1]:.{digits}f}"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def _table(rows: list[list[str]], header: list[str]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _metric_rows(agg: dict, paper: dict, names: list[str], metrics: tuple[str, ...]) -> list[list[str]]:
+    rows = []
+    for name in names:
+        ours = agg.get(name)
+        if ours is None:
+            continue
+        ref = paper.get(PAPER_NAMES.get(name, name), {})
+        rows.append([name] + [f"{_fmt(ours.get(m))} ({_fmt(ref.get(m))})" for m in metrics])
+    return rows
+
+
+def _mean(agg: dict, name: str, metric: str) -> float | None:
+    v = agg.get(name, {}).get(metric)
+    return None if v is None else float(v[0])
+
+
+def _spv(agg: dict, name: str, phase: str) -> float | None:
+    v = agg.get(name, {}).get("seconds_per_viewpoint", {}).get(phase)
+    return None if v is None else float(v[0])
+
+
+def targets(data: dict) -> list[tuple[str, bool | None, str]]:
+    """The method's targets on the embedded benchmark: (claim, met, our numbers)."""
+    comb = data["aggregate"].get("seg/depth", {})
+    out: list[tuple[str, bool | None, str]] = []
+
+    def check(claim: str, value: bool | None, detail: str) -> None:
+        out.append((claim, value, detail))
+
+    f1o, f1b = _mean(comb, "sgs_ours", "f1"), _mean(comb, "octomap_0.01m", "f1")
+    check("SGS with both mixins: F1 >= 0.90", None if f1o is None else f1o >= 0.90, f"F1 {_fmt(f1o)}")
+    ratio = None if f1o is None or not f1b else f1o / f1b
+    check(
+        "... and >= 1.8x the 0.01 m semantic-occupancy baseline",
+        None if ratio is None else ratio >= 1.8,
+        f"{_fmt(ratio, 2)}x (baseline F1 {_fmt(f1b)})",
+    )
+    for b in data.get("backbones", []):
+        fv, fo = _mean(comb, b, "f1"), _mean(comb, f"{b}_ours", "f1")
+        cv, co = _mean(comb, b, "chamfer_m"), _mean(comb, f"{b}_ours", "chamfer_m")
+        ok = None if None in (fv, fo, cv, co) else (fo > fv and co < cv)
+        check(
+            f"{b}: both mixins beat vanilla on F1 and Chamfer",
+            ok,
+            f"F1 {_fmt(fv)} -> {_fmt(fo)}, CD {_fmt(cv)} -> {_fmt(co)} m",
+        )
+    fv, frm, fbp, fboth = (_mean(comb, n, "f1") for n in ("sgs", "sgs_rm", "sgs_bp", "sgs_ours"))
+    rv, rbp = _mean(comb, "sgs", "recall"), _mean(comb, "sgs_bp", "recall")
+    ok = None if None in (fv, frm, fboth) else (fboth > frm > fv)
+    check(
+        "ablation order: both > robust mapping > vanilla (F1)",
+        ok,
+        f"{_fmt(fboth)} / {_fmt(frm)} / {_fmt(fv)}",
+    )
+    check(
+        "pruning alone loses recall",
+        None if None in (rv, rbp) else rbp < rv,
+        f"recall {_fmt(rv)} -> {_fmt(rbp)}",
+    )
+    del fbp
+    gv, go = _mean(comb, "sgs", "num_gaussians"), _mean(comb, "sgs_ours", "num_gaussians")
+    red = None if not gv or go is None else 1 - go / gv
+    check("pruning removes >= 69% of Gaussians", None if red is None else red >= 0.69, f"{_fmt(red, 2)}")
+    tv, to = _spv(comb, "sgs", "splat_mapping"), _spv(comb, "sgs_ours", "splat_mapping")
+    tred = None if not tv or to is None else 1 - to / tv
+    check(
+        "... and >= 40% of splat-mapping time",
+        None if tred is None else tred >= 0.40,
+        f"{_fmt(tv, 2)} -> {_fmt(to, 2)} s/vp ({_fmt(tred, 2)})",
+    )
+    th, tb = _spv(comb, "hybrid", "total"), _spv(comb, "octomap_0.01m", "total")
+    sp = None if not th or tb is None else tb / th
+    check(
+        "hybrid loop >= 3x faster per viewpoint than the 0.01 m baseline",
+        None if sp is None else sp >= 3,
+        f"{_fmt(th, 2)} vs {_fmt(tb, 2)} s/vp ({_fmt(sp, 2)}x)",
+    )
+    ca, va = _mean(comb, "hybrid", "count_accuracy"), _mean(comb, "hybrid", "volume_accuracy")
+    check("fruit count accuracy >= 80%", None if ca is None else ca >= 0.8, _fmt(ca))
+    check("fruit volume accuracy >= 80%", None if va is None else va >= 0.8, _fmt(va))
+    return out
+
+
+def f1_figure(data: dict, path: Path) -> Path:
+    """Grouped bars: F1 per noise condition for the occupancy baseline and the hybrid loop."""
+    from octosplat.eval.figures import font
+
+    conds = ["none/none", "none/depth", "seg/none", "seg/depth"]
+    series = [("octomap_0.01m", (120, 120, 120)), ("hybrid", (220, 50, 50))]
+    W, H, pad = 640, 360, 50
+    img = Image.new("RGB", (W, H), "white")
+    d = ImageDraw.Draw(img)
+    f = font(13)
+    d.line([(pad, H - pad), (W - 10, H - pad)], fill="black")
+    d.line([(pad, 20), (pad, H - pad)], fill="black")
+    for i in range(6):
+        y = H - pad - i * (H - pad - 20) / 5
+        d.text((8, y - 7), f"{i / 5:.1f}", fill="black", font=f)
+        d.line([(pad, y), (W - 10, y)], fill=(230, 230, 230))
+    group = (W - pad - 20) / len(conds)
+    bar = group / (len(series) + 1)
+    for gi, cond in enumerate(conds):
+        agg = data["aggregate"].get(cond, {})
+        x0 = pad + gi * group + bar / 2
+        for si, (name, colour) in enumerate(series):
+            v = _mean(agg, name, "f1")
+            if v is None:
+                continue
+            top = H - pad - v * (H - pad - 20)
+            d.rectangle([x0 + si * bar, top, x0 + (si + 1) * bar - 4, H - pad], fill=colour)
+        d.text((x0, H - pad + 8), cond, fill="black", font=f)
+    for si, (name, colour) in enumerate(series):
+        d.rectangle([W - 190, 25 + si * 20, W - 176, 39 + si * 20], fill=colour)
+        d.text((W - 170, 25 + si * 20), name, fill="black", font=f)
+    d.text((pad, 2), "F1 (seg noise / depth noise)", fill="black", font=f)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return path
+
+
+def write_bench_report(root: Path, data: dict) -> Path:
+    """Write ``root/report.md`` (+ figures/f1_noise.png) from bench.json data."""
+    paper = paper_tables()
+    agg = data["aggregate"]
+    comb = agg.get("seg/depth", {})
+    scenes = ", ".join(f"row {s['row']} rep {s['replica']}" for s in data["scenes"])
+    md = [
+        "# OctoSplat bench\n",
+        f"Scenes: {scenes}. Values are mean ± std over scenes; the paper's "
+        "numbers (30 Gazebo scenes, Jetson AGX Orin) are in parentheses.\n",
+    ]
+    backbones = data.get("backbones", [])
+    names = ["octomap_0.01m"] + [n for b in backbones for n in (b, f"{b}_ours")]
+    md.append("## Reconstruction, combined noise\n")
+    md.append(
+        _table(_metric_rows(comb, paper["reconstruction_combined_noise"], names, RECON), ["method", *RECON])
+    )
+    md.append("\n## Novel views, combined noise (fruit-masked)\n")
+    md.append(
+        _table(
+            _metric_rows(
+                comb,
+                paper["novel_views_combined_noise"]["simulation"],
+                [n for n in names if n != "octomap_0.01m"],
+                VIEWS,
+            ),
+            ["method", *VIEWS],
+        )
+    )
+    md.append("\n## Robustness: F1 per condition (segmentation / depth noise)\n")
+    rob = paper["robustness"]
+    rows = []
+    for name, pname in (("octomap_0.01m", "semantic_octomap_0.01m"), ("hybrid", "sgs_ours")):
+        cells = []
+        for cond in ("none/none", "none/depth", "seg/none", "seg/depth"):
+            ref = rob.get(pname, {}).get(cond, {}).get("f1")
+            cells.append(f"{_fmt(_mean(agg.get(cond, {}), name, 'f1'))} ({_fmt(ref)})")
+        rows.append([name, *cells])
+    md.append(_table(rows, ["method", "none/none", "none/depth", "seg/none", "seg/depth"]))
+    md.append("\n![F1 across noise](figures/f1_noise.png)\n")
+    f1_figure(data, root / "figures" / "f1_noise.png")
+    md.append("\n## Ablation (SGS, combined noise)\n")
+    abl = paper["ablation_sgs_combined_noise"]
+    rows = []
+    for name, pname in (
+        ("sgs", "vanilla"),
+        ("sgs_rm", "robust_mapping"),
+        ("sgs_bp", "background_pruning"),
+        ("sgs_ours", "both"),
+    ):
+        if name in comb:
+            rows.append(
+                [pname] + [f"{_fmt(comb[name].get(m))} ({_fmt(abl[pname].get(m))})" for m in RECON + VIEWS]
+            )
+    md.append(_table(rows, ["variant", *RECON, *VIEWS]))
+    md.append("\n## Runtime and memory with and without pruning (offline mapping of the recording)\n")
+    mem = paper["memory_runtime_combined_noise"]
+    rows = []
+    for n in [x for b in backbones for x in (b, f"{b}_ours")]:
+        if n not in comb:
+            continue
+        p = mem.get(PAPER_NAMES.get(n, n), {})
+        rows.append(
+            [
+                n,
+                f"{_fmt(comb[n].get('num_gaussians'), 0)} ({_fmt(p.get('num_gaussians_millions'), 2)} M)",
+                f"{_fmt(comb[n].get('peak_memory_mb'), 0)} MB RSS ({_fmt(p.get('gpu_peak_memory_gb'), 2)} GB GPU)",
+                f"{_fmt(comb[n].get('seconds_per_viewpoint', {}).get('splat_mapping'), 2)} "
+                f"({_fmt(p.get('seconds_per_viewpoint'), 2)})",
+            ]
+        )
+    md.append(_table(rows, ["method", "Gaussians", "peak memory", "splat mapping s/vp"]))
+    md.append("\n## Full-loop runtime per viewpoint (combined noise)\n")
+    rows = []
+    for n in ("hybrid", "octomap_0.01m", "octomap_0.015m"):
+        if n in comb:
+            spv = comb[n].get("seconds_per_viewpoint", {})
+            rows.append(
+                [n]
+                + [
+                    _fmt(spv.get(p), 2)
+                    for p in (
+                        "occupancy_mapping",
+                        "splat_mapping",
+                        "mapping",
+                        "planning",
+                        "execution",
+                        "total",
+                    )
+                ]
+            )
+    md.append(
+        _table(
+            rows, ["method", "occupancy", "splats", "mapping (parallel)", "planning", "execution", "total"]
+        )
+    )
+    md.append(f"\nPaper: {paper['full_loop_runtime']['_note']}.\n")
+    md.append("\n## Phenotyping per row (hybrid, combined noise)\n")
+    ph = paper["phenotyping_sgs_ours"]
+    rows = []
+    for run in data["runs"]:
+        if run["experiment"] == "hybrid" and run["condition"] == "seg/depth":
+            m, row = run["metrics"], run["row"]
+            key = "row1_calibration" if row == 1 else f"row{row}"
+            ref = ph.get(key, {})
+            rows.append(
+                [
+                    f"row {row} rep {run['replica']}",
+                    _fmt(m.get("count_accuracy")),
+                    _fmt(m.get("volume_accuracy")),
+                    f"{_fmt(ref.get('count'), 1)} / {_fmt(ref.get('volume'), 1)} %",
+                ]
+            )
+    md.append(_table(rows, ["scene", "count accuracy", "volume accuracy", "paper count / volume"]))
+    md.append("\n## Targets\n")
+    rows = [
+        [claim, {True: "met", False: "not met", None: "not measured"}[ok], detail]
+        for claim, ok, detail in targets(data)
+    ]
+    md.append(_table(rows, ["target", "result", "ours"]))
+    path = root / "report.md"
+    write_text(path, "\n".join(md))
+    return path
