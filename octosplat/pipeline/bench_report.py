@@ -230,7 +230,8 @@ def write_bench_report(root: Path, data: dict) -> Path:
             [
                 n,
                 f"{_fmt(comb[n].get('num_gaussians'), 0)} ({_fmt(p.get('num_gaussians_millions'), 2)} M)",
-                f"{_fmt(comb[n].get('peak_memory_mb'), 0)} MB RSS ({_fmt(p.get('gpu_peak_memory_gb'), 2)} GB GPU)",
+                f"{_fmt(comb[n].get('peak_memory_mb'), 0)} MB RSS "
+                f"({_fmt(p.get('gpu_peak_memory_gb'), 2)} GB GPU)",
                 f"{_fmt(comb[n].get('seconds_per_viewpoint', {}).get('splat_mapping'), 2)} "
                 f"({_fmt(p.get('seconds_per_viewpoint'), 2)})",
             ]
