@@ -30,6 +30,7 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 _CHUNK = 200_000
+_FIRST_PASS = 0.35  # share of the search bound tried first
 _ROTATION_TOL = 1e-9
 
 
@@ -341,29 +342,43 @@ class ReachabilityTable:
 
     def _nearest(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Feature distances [N, n1 * k] and table rows [N, n1 * k] of the ``k`` nearest poses
-        for every joint-1 value (inf / -1 where none lies within the search bound)."""
+        for every joint-1 value (inf / -1 where none lies within the search bound).
+
+        Two passes: within ``_FIRST_PASS`` of the bound first (cheap, and where reachable
+        candidates find their pose), then within the whole bound for candidates that found
+        nothing. The nearest pose is the same either way; the joint-motion choice is made among
+        the neighbours of the pass that found them.
+        """
         n, n1, n_rest = len(query), len(self.motion), self.rest_position.shape[0]
         w = self.model.config.direction_weight
         dists = np.full((n, n1, k), np.inf)
         rows = np.full((n, n1, k), -1, dtype=np.int64)
+        pairs = []  # (joint-1 index, candidate indices, local query features)
         for i1 in range(n1):
             group = int(self._tree_of[i1])
-            tree, local = self._trees[group]
-            if tree is None:
+            if self._trees[group][0] is None:
                 continue
             R, t = self.motion[i1, :3, :3], self.motion[i1, :3, 3]
             # The inverse joint-1 motion applied to the query is the motion applied to the table.
             p_loc = (query[:, :3] - t) @ R
             near = np.flatnonzero(self._may_reach(group, p_loc))
-            if len(near) == 0:
-                continue
-            q_loc = np.hstack([p_loc[near], (query[near, 3:] / w) @ R * w])
-            kk = min(k, len(local))
-            d, j = tree.query(q_loc, k=kk, distance_upper_bound=self._bound)
-            d, j = d.reshape(len(near), kk), j.reshape(len(near), kk)
-            hit = np.isfinite(d)
-            dists[near, i1, :kk] = d
-            rows[near, i1, :kk] = np.where(hit, i1 * n_rest + local[np.minimum(j, len(local) - 1)], -1)
+            if len(near):
+                pairs.append((i1, near, np.hstack([p_loc[near], (query[near, 3:] / w) @ R * w])))
+        found = np.zeros(n, dtype=bool)
+        for bound in (_FIRST_PASS * self._bound, self._bound):
+            for i1, near, q_loc in pairs:
+                todo = ~found[near]
+                if not todo.any():
+                    continue
+                tree, local = self._trees[self._tree_of[i1]]
+                kk = min(k, len(local))
+                d, j = tree.query(q_loc[todo], k=kk, distance_upper_bound=bound)
+                d, j = d.reshape(-1, kk), j.reshape(-1, kk)
+                hit = np.isfinite(d)
+                idx = near[todo]
+                dists[idx, i1, :kk] = d
+                rows[idx, i1, :kk] = np.where(hit, i1 * n_rest + local[np.minimum(j, len(local) - 1)], -1)
+            found |= np.isfinite(dists).any(axis=(1, 2))
         return dists.reshape(n, n1 * k), rows.reshape(n, n1 * k)
 
     def _joint6(self, T_joint6: np.ndarray, T_arm_cam: np.ndarray, current6: float) -> np.ndarray:
