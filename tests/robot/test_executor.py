@@ -114,3 +114,24 @@ def test_refused_goal_and_missing_joints_are_failures(arm):
 def test_needs_a_transport():
     with pytest.raises(PluginError, match="transport"):
         TransportExecutor(TransportExecutor.Config(), BuildContext())
+
+
+def test_with_the_in_process_transport(arm):
+    registry = get_registry()
+    cls = registry.get("transport", "inprocess")
+    with cls(cls.Config()) as transport:
+
+        def arrive(q, names):  # the arm reaches the goal and the camera publishes a frame there
+            T = arm.camera_pose_world(q, np.eye(4))[0]
+            transport.put_frame(Frame(np.zeros((6, 8, 3), np.uint8), np.ones((6, 8), np.float32), K, T))
+
+        transport.on_goal = arrive
+        ex = registry.get("executor", "transport")(
+            TransportExecutor.Config(timeout_s=5.0), BuildContext(shared={"transport": transport})
+        )
+        for goal in (np.array([0.3, 0.2, 1.4, 0.0, -0.6, 0.1]), np.zeros(6)):
+            vp = _viewpoint(arm, goal)
+            frame = ex.execute(vp)
+            assert frame is not None
+            np.testing.assert_allclose(frame.T_world_cam, vp.T_world_cam, atol=1e-9)
+            np.testing.assert_allclose(transport.goals[-1][0], goal)
