@@ -25,8 +25,17 @@ log = logging.getLogger(__name__)
 CSRC = Path(__file__).parent / "csrc"
 SOURCES = [CSRC / "projection.cpp", CSRC / "composite.cpp", CSRC / "bindings.cpp"]
 
-#: Rows per band of the compositing kernel (a band is the unit of parallel work).
-BAND_HEIGHT: int = 8
+#: Rows per band of the compositing kernel (a band is the unit of parallel work); None picks
+#: one from the image height and thread count. The image does not depend on it.
+BAND_HEIGHT: int | None = None
+
+
+def band_height(height: int, threads: int) -> int:
+    """Rows per band: about six bands per thread, 8 to 32 rows (taller bands cost less per Gaussian)."""
+    if BAND_HEIGHT is not None:
+        return BAND_HEIGHT
+    return max(8, min(32, height // (6 * max(1, threads))))
+
 
 #: The constants in the order the kernel expects them.
 KERNEL_CONSTANTS: list[float] = [
@@ -150,30 +159,26 @@ class _Composite(torch.autograd.Function):
         width: int,
         height: int,
     ) -> tuple[Tensor, Tensor, Tensor]:
+        bh = band_height(height, torch.get_num_threads())
         outs = kernel().composite_forward(
-            means2d, conics, depths, opacities, features, radii, width, height, BAND_HEIGHT, KERNEL_CONSTANTS
+            means2d, conics, depths, opacities, features, radii, width, height, bh, KERNEL_CONSTANTS
         )
-        feats, depth, alpha, final_T, last_rank, order, band_start, band_items, slot_start = outs
-        ctx.save_for_backward(
-            means2d, conics, depths, opacities, features, order, band_start, band_items, slot_start, radii,
-            feats, depth, final_T, last_rank,
-        )  # fmt: skip
-        ctx.size = (width, height)
+        feats, depth, alpha, final_T, last_rank, *bins = outs  # bins: order, bands, slots, packed splats
+        ctx.save_for_backward(*bins, feats, depth, final_T, last_rank)
+        ctx.size = (means2d.shape[0], width, height, bh)
         return feats, depth, alpha
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, v_feats: Tensor, v_depth: Tensor, v_alpha: Tensor) -> tuple:
         saved = ctx.saved_tensors
-        feats, depth = saved[10], saved[11]
+        feats, depth = saved[6], saved[7]
         grads = kernel().composite_backward(
             *saved,
             _grad_or_zeros(v_feats, feats),
             _grad_or_zeros(v_depth, depth),
             _grad_or_zeros(v_alpha, depth),
-            ctx.size[0],
-            ctx.size[1],
-            BAND_HEIGHT,
+            *ctx.size,
             KERNEL_CONSTANTS,
         )
         return (*grads, None, None, None)

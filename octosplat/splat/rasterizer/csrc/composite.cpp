@@ -24,6 +24,8 @@ struct Splat {
   float mx, my, a, b, c, o;
   int32_t x0, x1, y0, y1;  // inclusive pixel box, clipped to the image
 };
+constexpr int64_t kSplatWords = 10;  // a Splat as int32 words, to keep it in a tensor for the backward
+static_assert(sizeof(Splat) == kSplatWords * sizeof(int32_t), "Splat must pack into 10 words");
 
 // Sorts idx (int32 ids) by keys[id] ascending; keys are positive floats. Stable.
 void radix_sort_by_key(const float* keys, std::vector<int32_t>& idx) {
@@ -59,11 +61,21 @@ inline void pixel_box(float mx, float my, int32_t rx, int32_t ry, int64_t width,
 // Gathers the per-rank arrays: splats with their boxes, and channels (features, then depth).
 void gather_splats(const int32_t* order, int64_t v, const float* m2, const float* con, const float* dep,
                    const float* op, const float* feat, int64_t d, const int32_t* rad, int64_t W, int64_t H,
-                   std::vector<Splat>& sp, std::vector<float>& ch) {
-  sp.resize(v);
-  ch.resize(v * (d + 1));
+                   Splat* sp, float* ch) {
+  constexpr int64_t kAhead = 16;  // the reads are scattered (depth order): prefetch ahead
 #pragma omp parallel for schedule(static)
   for (int64_t s = 0; s < v; ++s) {
+#if defined(__GNUC__)
+    if (s + kAhead < v) {
+      const int64_t ia = order[s + kAhead];
+      __builtin_prefetch(m2 + 2 * ia);
+      __builtin_prefetch(con + 3 * ia);
+      __builtin_prefetch(op + ia);
+      __builtin_prefetch(dep + ia);
+      __builtin_prefetch(rad + 2 * ia);
+      if (d > 0) __builtin_prefetch(feat + ia * d);
+    }
+#endif
     const int64_t i = order[s];
     Splat& g = sp[s];
     g.mx = m2[2 * i], g.my = m2[2 * i + 1];
@@ -177,8 +189,12 @@ void backward_band(const Splat* sp, const float* ch, int64_t nc, const int32_t* 
   v8f* vf = st.vf.data();
   for (int32_t e = band_start[band]; e < band_start[band + 1]; ++e) {
     const int32_t s = band_items[e];
-    if (s > max_last) break;
     const Splat g = sp[s];
+    float* out = slots + (slot_start[s] + (band - g.y0 / BH)) * ng;
+    if (s > max_last) {  // behind every pixel's last contributor: no gradient from this band
+      std::fill(out, out + ng, 0.0f);
+      continue;
+    }
     const float* f = ch + s * nc;
     const int32_t ylo = std::max(g.y0, by0), yhi = std::min(g.y1, by1);
     const v8i rank = splat8i(s);
@@ -217,11 +233,21 @@ void backward_band(const Splat* sp, const float* ch, int64_t nc, const int32_t* 
         store8(ar, accn);
       }
     }
-    float* out = slots + (slot_start[s] + (band - g.y0 / BH)) * ng;
     out[0] = hsum8(vmx), out[1] = hsum8(vmy), out[2] = hsum8(va), out[3] = hsum8(vb);
     out[4] = hsum8(vc), out[5] = hsum8(vo), out[6] = hsum8(vf[d]);
     for (int64_t ci = 0; ci < d; ++ci) out[7 + ci] = hsum8(vf[ci]);
   }
+}
+
+// Buffers kept per thread between calls (grow only), so that repeated renders do not pay for
+// page faults and zero-filling of the packed arrays.
+struct Scratch {
+  std::vector<float> slots;
+  std::vector<int32_t> idx;
+};
+Scratch& scratch() {
+  static thread_local Scratch s;
+  return s;
 }
 
 }  // namespace
@@ -239,7 +265,9 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   const int32_t* rad = radii.data_ptr<int32_t>();
 
   // Visible Gaussians in depth order, packed by rank, binned into bands of rows.
-  std::vector<int32_t> idx;
+  Scratch& scr = scratch();
+  std::vector<int32_t>& idx = scr.idx;
+  idx.clear();
   idx.reserve(n);
   for (int64_t i = 0; i < n; ++i)
     if (rad[2 * i] > 0) idx.push_back(static_cast<int32_t>(i));
@@ -253,8 +281,11 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   int32_t* pbs = band_start.data_ptr<int32_t>();
   int32_t* pss = slot_start.data_ptr<int32_t>();
   if (v > 0) std::memcpy(po, idx.data(), v * sizeof(int32_t));
-  std::vector<Splat> sp;
-  std::vector<float> ch;
+  const int64_t nc = d + 1;
+  auto splats = at::empty({v, kSplatWords}, iopts);
+  auto channels = at::empty({v, nc}, means2d.options().dtype(at::kFloat));
+  Splat* sp = reinterpret_cast<Splat*>(splats.data_ptr<int32_t>());
+  float* ch = channels.data_ptr<float>();
   gather_splats(po, v, m2, conics.data_ptr<float>(), dep, opacities.data_ptr<float>(),
                 features.data_ptr<float>(), d, rad, W, H, sp, ch);
   for (int64_t s = 0; s < v; ++s) {
@@ -286,14 +317,13 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   float* pa = out_alpha.data_ptr<float>();
   float* pt = final_T.data_ptr<float>();
   int32_t* pl = last_rank.data_ptr<int32_t>();
-  const int64_t nc = d + 1;
 
 #pragma omp parallel
   {
     BandState st;
 #pragma omp for schedule(dynamic, 1)
     for (int64_t band = 0; band < nb; ++band) {
-      forward_band(sp.data(), ch.data(), nc, pbs, pbi, band, W, H, BH, k, st);
+      forward_band(sp, ch, nc, pbs, pbi, band, W, H, BH, k, st);
       const int32_t by0 = static_cast<int32_t>(band * BH);
       const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
       const int64_t Wp = W + kLanes, npix = rows * Wp;
@@ -311,32 +341,31 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
       }
     }
   }
-  return {out_features, out_depth, out_alpha, final_T, last_rank, order, band_start, band_items, slot_start};
+  return {out_features, out_depth, out_alpha, final_T, last_rank, order, band_start, band_items, slot_start,
+          splats, channels};
 }
 
 std::vector<at::Tensor> composite_backward(
-    const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& depths,
-    const at::Tensor& opacities, const at::Tensor& features, const at::Tensor& order,
-    const at::Tensor& band_start, const at::Tensor& band_items, const at::Tensor& slot_start,
-    const at::Tensor& radii, const at::Tensor& out_features, const at::Tensor& out_depth,
-    const at::Tensor& final_T, const at::Tensor& last_rank, const at::Tensor& v_features,
-    const at::Tensor& v_depth, const at::Tensor& v_alpha, int64_t width, int64_t height,
-    int64_t band_height, const std::vector<double>& constants) {
+    const at::Tensor& order, const at::Tensor& band_start, const at::Tensor& band_items,
+    const at::Tensor& slot_start, const at::Tensor& splats, const at::Tensor& channels,
+    const at::Tensor& out_features, const at::Tensor& out_depth, const at::Tensor& final_T,
+    const at::Tensor& last_rank, const at::Tensor& v_features, const at::Tensor& v_depth,
+    const at::Tensor& v_alpha, int64_t num_gaussians, int64_t width, int64_t height, int64_t band_height,
+    const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
-  const int64_t n = means2d.size(0), d = features.size(1), W = width, H = height, BH = band_height;
-  const int64_t nb = (H + BH - 1) / BH, v = order.size(0), nc = d + 1;
+  const int64_t n = num_gaussians, nc = channels.size(1), d = nc - 1, W = width, H = height;
+  const int64_t BH = band_height, nb = (H + BH - 1) / BH, v = order.size(0);
   const int64_t ng = d + 7;  // slot layout: mx, my, a, b, c, o, z, features...
   const int32_t* po = order.data_ptr<int32_t>();
   const int32_t* pbs = band_start.data_ptr<int32_t>();
   const int32_t* pbi = band_items.data_ptr<int32_t>();
   const int32_t* pss = slot_start.data_ptr<int32_t>();
-  std::vector<Splat> sp;
-  std::vector<float> ch;
-  gather_splats(po, v, means2d.data_ptr<float>(), conics.data_ptr<float>(), depths.data_ptr<float>(),
-                opacities.data_ptr<float>(), features.data_ptr<float>(), d, radii.data_ptr<int32_t>(), W, H,
-                sp, ch);
+  const Splat* sp = reinterpret_cast<const Splat*>(splats.data_ptr<int32_t>());
+  const float* ch = channels.data_ptr<float>();
+  Scratch& scr = scratch();
   const int64_t nslots = v > 0 ? pss[v] : 0;
-  std::vector<float> slots(nslots * ng, 0.0f);
+  std::vector<float>& slots = scr.slots;  // every slot is written by its band
+  if (static_cast<int64_t>(slots.size()) < nslots * ng) slots.resize(nslots * ng);
   const float* pof = out_features.data_ptr<float>();
   const float* pod = out_depth.data_ptr<float>();
   const float* pt = final_T.data_ptr<float>();
@@ -377,12 +406,12 @@ std::vector<at::Tensor> composite_backward(
           max_last = std::max(max_last, pl[q]);
         }
       }
-      backward_band(sp.data(), ch.data(), nc, pbs, pbi, pss, band, W, BH, rows, max_last, k, st,
+      backward_band(sp, ch, nc, pbs, pbi, pss, band, W, BH, rows, max_last, k, st,
                     slots.data());
     }
   }
 
-  auto fopts = means2d.options().dtype(at::kFloat);
+  auto fopts = channels.options();
   auto v_means2d = at::zeros({n, 2}, fopts);
   auto v_conics = at::zeros({n, 3}, fopts);
   auto v_depths = at::zeros({n}, fopts);
@@ -393,20 +422,28 @@ std::vector<at::Tensor> composite_backward(
   float* gd = v_depths.data_ptr<float>();
   float* go = v_opac.data_ptr<float>();
   float* gf = v_feat.data_ptr<float>();
-#pragma omp parallel
-  {
-    std::vector<double> sum(ng);
-#pragma omp for schedule(static)
-    for (int64_t s = 0; s < v; ++s) {
-    std::fill(sum.begin(), sum.end(), 0.0);
-    for (int32_t slot = pss[s]; slot < pss[s + 1]; ++slot)
-      for (int64_t c = 0; c < ng; ++c) sum[c] += slots[slot * ng + c];
+  const float* psl = slots.data();
+#pragma omp parallel for schedule(static)
+  for (int64_t s = 0; s < v; ++s) {
+#if defined(__GNUC__)
+    if (s + 16 < v) {  // scattered writes (back to index order): prefetch ahead
+      const int64_t ia = po[s + 16];
+      __builtin_prefetch(gm + 2 * ia, 1);
+      __builtin_prefetch(gc + 3 * ia, 1);
+      __builtin_prefetch(go + ia, 1);
+      __builtin_prefetch(gd + ia, 1);
+      if (d > 0) __builtin_prefetch(gf + ia * d, 1);
+    }
+#endif
     const int64_t i = po[s];
-    gm[2 * i] = sum[0], gm[2 * i + 1] = sum[1];
-    gc[3 * i] = sum[2], gc[3 * i + 1] = sum[3], gc[3 * i + 2] = sum[4];
-    go[i] = sum[5];
-    gd[i] = sum[6];
-    for (int64_t c = 0; c < d; ++c) gf[i * d + c] = sum[7 + c];
+    float* dst[4] = {gm + 2 * i, gc + 3 * i, go + i, gd + i};
+    for (int32_t slot = pss[s]; slot < pss[s + 1]; ++slot) {
+      const float* src = psl + slot * ng;
+      dst[0][0] += src[0], dst[0][1] += src[1];
+      dst[1][0] += src[2], dst[1][1] += src[3], dst[1][2] += src[4];
+      dst[2][0] += src[5];
+      dst[3][0] += src[6];
+      for (int64_t c = 0; c < d; ++c) gf[i * d + c] += src[7 + c];
     }
   }
   return {v_means2d, v_conics, v_depths, v_opac, v_feat};

@@ -91,13 +91,12 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
                                              const std::vector<double>& constants);
 
 std::vector<at::Tensor> composite_backward(
-    const at::Tensor& means2d, const at::Tensor& conics, const at::Tensor& depths,
-    const at::Tensor& opacities, const at::Tensor& features, const at::Tensor& order,
-    const at::Tensor& band_start, const at::Tensor& band_items, const at::Tensor& slot_start,
-    const at::Tensor& radii, const at::Tensor& out_features, const at::Tensor& out_depth,
-    const at::Tensor& final_T, const at::Tensor& last_rank, const at::Tensor& v_features,
-    const at::Tensor& v_depth, const at::Tensor& v_alpha, int64_t width, int64_t height,
-    int64_t band_height, const std::vector<double>& constants);
+    const at::Tensor& order, const at::Tensor& band_start, const at::Tensor& band_items,
+    const at::Tensor& slot_start, const at::Tensor& splats, const at::Tensor& channels,
+    const at::Tensor& out_features, const at::Tensor& out_depth, const at::Tensor& final_T,
+    const at::Tensor& last_rank, const at::Tensor& v_features, const at::Tensor& v_depth,
+    const at::Tensor& v_alpha, int64_t num_gaussians, int64_t width, int64_t height, int64_t band_height,
+    const std::vector<double>& constants);
 
 Constants unpack_constants(const std::vector<double>& c);
 
