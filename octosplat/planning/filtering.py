@@ -56,9 +56,10 @@ class CollisionConfig(PluginConfig):
         0.1, gt=0, description="Largest joint change between checked path samples, radians."
     )
     unknown_margin: float = Field(
-        0.15,
+        0.10,
         ge=0,
-        description="Unknown space is an obstacle within this distance of occupied voxels, metres.",
+        description="Unknown space is an obstacle within this distance of occupied voxels, metres "
+        "(two voxels at 0.05 m: where unseen parts of an observed plant may be).",
     )
     free_radius: float = Field(
         0.15,
