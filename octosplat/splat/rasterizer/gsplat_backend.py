@@ -47,9 +47,10 @@ def rasterize_gsplat(inp: RasterInputs):
     dtype = inp.means.dtype
     n, d = inp.num_gaussians, inp.num_channels
     means = inp.means.float()
-    quats = (
-        inp.quats.float() if inp.quats is not None else means.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(n, 4)
-    )
+    if inp.quats is not None:
+        quats = inp.quats.float()
+    else:
+        quats = means.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(n, 4).contiguous()
     renders, alphas, meta = gsplat.rasterization(
         means=means,
         quats=quats,
