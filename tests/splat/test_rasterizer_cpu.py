@@ -147,13 +147,14 @@ def test_non_finite_parameters_are_culled_and_gradients_stay_finite():
     scene["scales"][1, 0] = float("nan")
     scene["quats"][2] = 0.0
     scene["opacities"][3] = float("nan")
+    scene["features"][4, 1] = float("-inf")
     out, grads = _render(scene, "cpu")
-    assert out.meta["num_invalid"] == 4 and out.meta["radii"][:4].tolist() == [0, 0, 0, 0]
+    assert out.meta["num_invalid"] == 5 and out.meta["radii"][:5].tolist() == [0, 0, 0, 0, 0]
     for img in (out.features, out.depth, out.alpha):
         assert torch.isfinite(img).all()
     for k, g in grads.items():
         assert torch.isfinite(g).all(), k
-        assert float(g[:4].abs().sum()) == 0.0, k
+        assert float(g[:5].abs().sum()) == 0.0, k
 
 
 def test_identity_quaternions_equal_no_quaternions():

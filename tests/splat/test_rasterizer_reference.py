@@ -173,11 +173,12 @@ def test_non_finite_gaussians_are_culled_without_nan():
     sc["scales"][1, 2] = float("inf")
     sc["quats"][2] = 0.0
     sc["opacities"][3] = float("nan")
+    sc["features"][4, 0] = float("nan")
     params = {
         k: sc[k].clone().requires_grad_(True) for k in ("means", "scales", "quats", "opacities", "features")
     }
     out = rasterize(**{**sc, **params}, backend="reference")
-    assert out.meta["num_invalid"] == 4 and out.meta["radii"][:4].tolist() == [0, 0, 0, 0]
+    assert out.meta["num_invalid"] == 5 and out.meta["radii"][:5].tolist() == [0, 0, 0, 0, 0]
     loss = out.features.sum() + out.depth.sum() + out.alpha.sum()
     assert torch.isfinite(loss)
     loss.backward()

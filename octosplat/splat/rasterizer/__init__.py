@@ -32,7 +32,7 @@ from torch import Tensor
 
 from octosplat.core.errors import ValidationError
 from octosplat.splat.rasterizer import reference
-from octosplat.splat.rasterizer.inputs import RasterInputs, validate_inputs
+from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid, validate_inputs
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ def _rasterize_reference(inp: RasterInputs) -> RasterOutput:
     meta = {
         "radii": proj.radii.amax(dim=-1) if proj.radii.numel() else proj.radii.new_zeros(0),
         "num_visible": int(proj.visible.sum()),
-        "num_invalid": int(proj.invalid.sum()),
+        "num_invalid": count_invalid(proj.invalid, inp),
         "means2d": proj.means2d,
         "depths": proj.depths,
     }

@@ -18,7 +18,7 @@ from torch.autograd.function import FunctionCtx, once_differentiable
 
 from octosplat.core.native import load_extension
 from octosplat.splat.rasterizer import constants as C
-from octosplat.splat.rasterizer.inputs import RasterInputs
+from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid
 
 log = logging.getLogger(__name__)
 
@@ -202,7 +202,7 @@ def rasterize_cpu(inp: RasterInputs):
     meta = {
         "radii": r,
         "num_visible": int((r > 0).sum()),
-        "num_invalid": int(invalid.sum()),
+        "num_invalid": count_invalid(invalid, inp),
         "means2d": means2d,
         "depths": depths,
     }

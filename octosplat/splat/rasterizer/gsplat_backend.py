@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 from octosplat.splat.rasterizer import constants as C
-from octosplat.splat.rasterizer.inputs import RasterInputs
+from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid, screen_non_finite
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +44,7 @@ def rasterize_gsplat(inp: RasterInputs):
     gsplat = _gsplat()
     if gsplat is None:
         raise RuntimeError("gsplat is not importable")
+    inp = screen_non_finite(inp, geometry=True)  # gsplat itself does not screen NaN or Inf
     dtype = inp.means.dtype
     n, d = inp.num_gaussians, inp.num_channels
     means = inp.means.float()
@@ -75,7 +76,7 @@ def rasterize_gsplat(inp: RasterInputs):
     out_meta = {
         "radii": radii.to(torch.int32),
         "num_visible": int((radii > 0).sum()),
-        "num_invalid": int((~torch.isfinite(inp.means).all(-1)).sum()),
+        "num_invalid": count_invalid(torch.zeros_like(radii, dtype=torch.bool), inp),
         "means2d": meta["means2d"][0],
         "depths": meta["depths"][0],
     }

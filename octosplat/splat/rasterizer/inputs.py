@@ -33,6 +33,8 @@ class RasterInputs:
         height: image height, px.
         near: near plane, metres (camera z).
         far: far plane, metres (camera z).
+        screened: [N] bool, rows culled before rendering because a value was not finite (their
+            opacity is set to 0 and the bad values to finite stand-ins), or None when none was.
     """
 
     means: Tensor
@@ -46,6 +48,7 @@ class RasterInputs:
     height: int
     near: float
     far: float
+    screened: Tensor | None = None
 
     @property
     def num_gaussians(self) -> int:
@@ -88,9 +91,9 @@ def validate_inputs(
 ) -> RasterInputs:
     """Check shapes, dtypes, devices and camera values; return the normalised arguments.
 
-    Per-Gaussian values are not scanned for NaN or Inf here: a Gaussian with a non-finite
-    parameter is culled by every backend (it gets radius 0 and zero gradients) and counted in
-    ``meta["num_invalid"]``, so one bad Gaussian never stops a long optimisation.
+    A Gaussian with a non-finite value is culled by every backend (radius 0, zero gradients) and
+    counted in ``meta["num_invalid"]``, so one bad Gaussian never stops a long optimisation nor
+    puts NaN into an image: non-finite features are screened here, the geometry by the backends.
 
     Raises:
         ValidationError: naming the first offending argument.
@@ -145,7 +148,7 @@ def validate_inputs(
         raise ValidationError("near", near, "a finite value > 0 (metres)")
     if not (far_f > near_f):
         raise ValidationError("far", far, f"a value > near = {near_f} (metres)")
-    return RasterInputs(
+    inp = RasterInputs(
         means=means,
         scales=scales,
         quats=quats,
@@ -158,3 +161,41 @@ def validate_inputs(
         near=near_f,
         far=far_f,
     )
+    return screen_non_finite(inp, geometry=False)
+
+
+def screen_non_finite(inp: RasterInputs, geometry: bool) -> RasterInputs:
+    """Cull rows with a non-finite feature (and, if ``geometry``, a non-finite parameter or a zero
+    quaternion): their opacity becomes 0 and the bad values finite stand-ins, so no NaN reaches
+    an image or a gradient. Costs one reduction per tensor when everything is finite."""
+    bad = None
+    if not bool(torch.isfinite(inp.features).all()):
+        bad = ~torch.isfinite(inp.features).all(dim=-1)
+    if geometry:
+        rows = torch.isfinite(inp.means).all(-1) & torch.isfinite(inp.scales).all(-1)
+        rows &= torch.isfinite(inp.opacities)
+        if inp.quats is not None:
+            rows &= torch.isfinite(inp.quats).all(-1) & (inp.quats.detach().square().sum(-1) > 1e-24)
+        if not bool(rows.all()):
+            bad = ~rows if bad is None else bad | ~rows
+    if bad is None:
+        return inp
+    keep = ~bad
+    inp.features = torch.where(keep[:, None], inp.features, torch.zeros_like(inp.features))
+    inp.opacities = torch.where(keep, inp.opacities, torch.zeros_like(inp.opacities))
+    if geometry:
+        inp.means = torch.where(keep[:, None], inp.means, torch.zeros_like(inp.means))
+        inp.scales = torch.where(keep[:, None], inp.scales, torch.ones_like(inp.scales))
+        if inp.quats is not None:
+            unit = torch.zeros_like(inp.quats)
+            unit[:, 0] = 1.0
+            inp.quats = torch.where(keep[:, None], inp.quats, unit)
+    inp.screened = bad if inp.screened is None else inp.screened | bad
+    return inp
+
+
+def count_invalid(invalid: Tensor, inp: RasterInputs) -> int:
+    """Number of Gaussians culled for a non-finite value: a backend's own flags or screened rows."""
+    if inp.screened is not None:
+        invalid = invalid | inp.screened
+    return int(invalid.sum())

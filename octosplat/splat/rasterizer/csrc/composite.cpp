@@ -50,12 +50,19 @@ void radix_sort_by_key(const float* keys, std::vector<int32_t>& idx) {
   }
 }
 
-// The pixel box of a Gaussian: pixels whose centre lies within its radii of the projected centre.
+// The pixel box of a Gaussian: pixels whose centre lies within its radii of the projected centre,
+// clipped to the image in float before the conversion (empty when x0 > x1 or y0 > y1).
 inline void pixel_box(float mx, float my, int32_t rx, int32_t ry, int64_t width, int64_t height, Splat& s) {
-  s.x0 = std::max<int32_t>(0, static_cast<int32_t>(std::ceil(mx - rx - 0.5f)));
-  s.x1 = std::min<int32_t>(width - 1, static_cast<int32_t>(std::floor(mx + rx - 0.5f)));
-  s.y0 = std::max<int32_t>(0, static_cast<int32_t>(std::ceil(my - ry - 0.5f)));
-  s.y1 = std::min<int32_t>(height - 1, static_cast<int32_t>(std::floor(my + ry - 0.5f)));
+  auto lo = [](float v, int64_t size) {
+    return static_cast<int32_t>(std::min(std::max(std::ceil(v), 0.0f), static_cast<float>(size)));
+  };
+  auto hi = [](float v, int64_t size) {
+    return static_cast<int32_t>(std::max(std::min(std::floor(v), static_cast<float>(size - 1)), -1.0f));
+  };
+  s.x0 = lo(mx - rx - 0.5f, width);
+  s.x1 = hi(mx + rx - 0.5f, width);
+  s.y0 = lo(my - ry - 0.5f, height);
+  s.y1 = hi(my + ry - 0.5f, height);
 }
 
 // Gathers the per-rank arrays: splats with their boxes, and channels (features, then depth).

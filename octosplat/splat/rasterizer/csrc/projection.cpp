@@ -179,8 +179,8 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
     const double rx = std::ceil(extent * std::sqrt(a)), ry = std::ceil(extent * std::sqrt(c));
     if (rx <= 0 && ry <= 0) continue;
     if (mx + rx <= 0 || mx - rx >= width || my + ry <= 0 || my - ry >= height) continue;
-    pr[2 * i] = static_cast<int32_t>(rx);
-    pr[2 * i + 1] = static_cast<int32_t>(ry);
+    pr[2 * i] = static_cast<int32_t>(std::min(rx, 1073741824.0));  // 2^30: fits int32, > any image
+    pr[2 * i + 1] = static_cast<int32_t>(std::min(ry, 1073741824.0));
   }
   return {means2d, conics, depths, radii, invalid};
 }
