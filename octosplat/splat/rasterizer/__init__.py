@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
-from octosplat.splat.rasterizer import reference
+from octosplat.splat.rasterizer import cpu, reference  # cpu: registers the kernel, builds lazily
 from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid, validate_inputs
 
 log = logging.getLogger(__name__)
@@ -69,10 +69,6 @@ def _warn_once(key: str, message: str, *args: object) -> None:
 
 
 def _cpu_kernel_ready() -> bool:
-    try:
-        from octosplat.splat.rasterizer import cpu
-    except ImportError:
-        return False
     return cpu.kernel_available()
 
 
@@ -189,8 +185,6 @@ def rasterize(
     )
     chosen = _resolve_backend(backend, inp)
     if chosen == "cpu":
-        from octosplat.splat.rasterizer import cpu
-
         out = cpu.rasterize_cpu(inp)
     elif chosen == "gsplat":
         from octosplat.splat.rasterizer import gsplat_backend

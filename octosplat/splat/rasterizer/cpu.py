@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
-from octosplat.core.native import load_extension
+from octosplat.core import native
 from octosplat.splat.rasterizer import constants as C
 from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid
 
@@ -63,7 +63,10 @@ def kernel() -> Any:
     Raises:
         RuntimeError: when the build fails (the message holds the compiler's last lines).
     """
-    return load_extension(_extension_name(), SOURCES)
+    return native.load_extension(_extension_name(), SOURCES)
+
+
+native.register_kernel("rasterizer", kernel)  # built ahead of time by `octosplat doctor --build`
 
 
 def kernel_available() -> bool:
