@@ -76,6 +76,18 @@ class SamplerConfig(PluginConfig):
         ge=0,
         description="Lowest bootstrap viewpoint above the ground, metres (the highest: plant_height).",
     )
+    merge_distance: float = Field(
+        0.03,
+        ge=0,
+        description="Reachable viewpoints of one category this close (m) and within merge_angle_deg are "
+        "merged into one (the closest to its wish).",
+    )
+    merge_angle_deg: float = Field(
+        10.0,
+        ge=0,
+        le=180,
+        description="Largest angle between the optical axes of merged viewpoints, degrees.",
+    )
     top_k: int = Field(20, ge=1, description="K: best-scoring viewpoints kept for the planning graph.")
     targets: TargetConfig = Field(default_factory=TargetConfig, description="Fruit target clustering.")
     collision: CollisionConfig = Field(default_factory=CollisionConfig, description="Collision filtering.")

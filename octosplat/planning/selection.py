@@ -34,7 +34,6 @@ log = logging.getLogger(__name__)
 
 EXPLORATION_KINDS = ("exploration", "bootstrap")
 STAGES = ("sampling", "reachability", "collision", "gains", "graph")
-_ROLL_BIN = 0.05  # radians: joint-6 values closer than this are the same projected pose
 _KEY_OFFSET = 1 << 20
 
 
@@ -47,8 +46,11 @@ class PlanStepResult:
         candidates: the top-K scored candidates the graph was built from (normalised gains).
         frontiers: the frontier targets sampled around (exploration ``target_id`` indexes it).
         raw_gains: [K] gains of ``candidates`` before normalisation.
-        timings: seconds spent per stage (:data:`STAGES`) and in total.
-        counts: candidates left after each stage and what the filter dropped.
+        timings: seconds spent per stage (:data:`STAGES`), in each gain metric
+            (``gains.exploration``, ``gains.exploitation``) and in total.
+        counts: candidates left after each stage (``reachable``: after merging near duplicates),
+            what the filter dropped, and how many of the scored ones were exploration
+            (incl. bootstrap) and exploitation candidates.
     """
 
     viewpoints: list[Viewpoint]
@@ -81,14 +83,39 @@ def top_k(viewpoints: Sequence[Viewpoint], k: int) -> list[Viewpoint]:
     return [viewpoints[i] for i in order[:k]]
 
 
-def _dedupe(viewpoints: list[Viewpoint], table_rows: np.ndarray, errors: np.ndarray) -> list[Viewpoint]:
-    """One viewpoint per projected pose (table row and joint-6 bin), the closest to its wish."""
-    best: dict[tuple[int, int], int] = {}
-    for i, vp in enumerate(viewpoints):
-        key = (int(table_rows[i]), int(np.round(vp.joints[5] / _ROLL_BIN)))
-        if key not in best or errors[i] < errors[best[key]]:
-            best[key] = i
-    return [viewpoints[i] for i in sorted(best.values())]
+def merge_near_duplicates(
+    viewpoints: Sequence[Viewpoint], errors: np.ndarray, distance: float, angle_deg: float
+) -> list[Viewpoint]:
+    """Keep one of each group of nearly equal viewpoints: the one closest to its wish.
+
+    Projection onto the joint grid sends neighbouring candidates to the same or almost the same
+    pose; scoring and planning them twice costs time and, with the ``sum`` utility, counts
+    the same view twice. Viewpoints are visited by increasing projection error ``errors`` [N]
+    and dropped when a kept one of the same category (exploration and bootstrap together; an
+    exploitation viewpoint with the same target) lies within ``distance`` metres and
+    ``angle_deg`` degrees of optical axis. Identical poses are always merged.
+    """
+    n = len(viewpoints)
+    if n == 0:
+        return []
+    pos = np.stack([vp.position for vp in viewpoints])
+    axis = np.stack([vp.direction for vp in viewpoints])
+    group = [
+        ("explore", -1) if vp.kind in EXPLORATION_KINDS else (vp.kind, vp.target_id) for vp in viewpoints
+    ]
+    _, group_id = np.unique(np.array([f"{k}/{t}" for k, t in group]), return_inverse=True)
+    cos_tol = np.cos(np.deg2rad(angle_deg))
+    kept: list[int] = []
+    for i in np.argsort(errors, kind="stable"):
+        if kept:
+            k = np.asarray(kept)
+            close = np.linalg.norm(pos[k] - pos[i], axis=1) <= distance + 1e-9
+            close &= axis[k] @ axis[i] >= cos_tol - 1e-12
+            close &= group_id[k] == group_id[i]
+            if close.any():
+                continue
+        kept.append(int(i))
+    return [viewpoints[i] for i in sorted(kept)]
 
 
 def ray_directions(intrinsics: CameraIntrinsics, nx: int, ny: int) -> np.ndarray:
@@ -137,7 +164,9 @@ def _score(
     gains: Mapping[str, GainMetric],
     fruit: Sequence[Target],
     frontiers: Sequence[Target],
+    timings: dict[str, float],
 ) -> np.ndarray:
+    """[N] raw gains, each category by its metric; ``timings[f"gains.{category}"]`` gets the seconds."""
     raw = np.zeros(len(candidates))
     explore = np.array([vp.kind in EXPLORATION_KINDS for vp in candidates], dtype=bool)
     for mask, name, targets in ((explore, "exploration", frontiers), (~explore, "exploitation", fruit)):
@@ -146,9 +175,11 @@ def _score(
             continue
         if name not in gains:
             raise ValidationError(f"gains.{name}", "missing", "a GainMetric for every candidate category")
+        t0 = time.perf_counter()
         score = np.asarray(
             gains[name].score(occupancy, [candidates[i] for i in idx], list(targets)), dtype=np.float64
         )
+        timings[f"gains.{name}"] = time.perf_counter() - t0
         if score.shape != (len(idx),):
             raise ValidationError(f"gains.{name}", f"scores of shape {score.shape}", f"[{len(idx)}]")
         raw[idx] = score
@@ -206,7 +237,9 @@ def plan_step(
 
     # 2. reachability
     reachable, pr = table.project_viewpoints(sampled, T_world_base, current.joints)
-    reachable = _dedupe(reachable, pr.table_index[pr.ok], pr.position_error[pr.ok])
+    reachable = merge_near_duplicates(
+        reachable, pr.position_error[pr.ok], config.merge_distance, config.merge_angle_deg
+    )
     fruit_of = np.array([vp.target_id if vp.kind == "exploitation" else -1 for vp in sampled], dtype=np.int64)
     for i in np.unique(fruit_of[fruit_of >= 0]):
         mine = fruit_of == i
@@ -224,11 +257,13 @@ def plan_step(
     checker = CollisionChecker(occupancy, table.model, T_world_base, current.joints, config.collision)
     free, stats = checker.filter(reachable, current.joints)
     counts["collision_free"] = len(free)
+    counts["exploration"] = sum(vp.kind in EXPLORATION_KINDS for vp in free)
+    counts["exploitation"] = len(free) - counts["exploration"]
     counts["dropped_pose"], counts["dropped_path"] = stats.dropped_pose, stats.dropped_path
     lap("collision")
 
     # 4. gains, normalised per category, top K
-    raw = _score(occupancy, free, gains, targets, frontiers) if free else np.zeros(0)
+    raw = _score(occupancy, free, gains, targets, frontiers, timings) if free else np.zeros(0)
     norm = normalise_per_category(free, raw)
     for vp, g in zip(free, norm):
         vp.gain = float(g)
@@ -255,4 +290,12 @@ def plan_step(
     return PlanStepResult(chosen, best, frontiers, np.array([raw_of[id(vp)] for vp in best]), timings, counts)
 
 
-__all__ = ["STAGES", "PlanStepResult", "informative_voxels", "normalise_per_category", "plan_step", "top_k"]
+__all__ = [
+    "STAGES",
+    "PlanStepResult",
+    "merge_near_duplicates",
+    "informative_voxels",
+    "normalise_per_category",
+    "plan_step",
+    "top_k",
+]
