@@ -104,10 +104,18 @@ def best_first(
         nbrs[int(b)].append(int(a))
     utility = np.full(n, -np.inf)
     pred = np.full(n, -1, dtype=np.int64)
-    seen: list[np.ndarray | None] = [None] * n
     utility[0] = 0.0
     if voxels is not None:
-        seen[0] = np.zeros(0, dtype=np.int64)
+        # voxel sets as rows of a boolean matrix over every id seen: unions are ORs
+        sizes = np.array([len(v) for v in voxels])
+        universe, inverse = np.unique(
+            np.concatenate([np.asarray(v, np.int64) for v in voxels]), return_inverse=True
+        )
+        masks = np.zeros((n, len(universe)), dtype=bool)
+        masks[np.repeat(np.arange(n), sizes), inverse.reshape(-1)] = True
+        sizes = masks.sum(axis=1)
+        seen = np.zeros_like(masks)
+        seen[0] = masks[0]  # what the current view already sees
     expanded = np.zeros(n, dtype=bool)
     order = np.full(n, n, dtype=np.int64)  # when a node got its utility, for deterministic ties
     order[0] = 0
@@ -124,14 +132,14 @@ def best_first(
             if expanded[j]:
                 continue
             if voxels is None:
-                u, s = utility[i] + gains[j], None
+                u = utility[i] + gains[j]
             else:
-                vj = voxels[j]
-                new = np.setdiff1d(vj, seen[i], assume_unique=True)
-                share = len(new) / len(vj) if len(vj) else 1.0
-                u, s = utility[i] + gains[j] * share, np.union1d(seen[i], vj)
+                share = np.count_nonzero(masks[j] & ~seen[i]) / sizes[j] if sizes[j] else 1.0
+                u = utility[i] + gains[j] * share
             if u > utility[j]:
-                utility[j], pred[j], seen[j] = u, i, s
+                utility[j], pred[j] = u, i
+                if voxels is not None:
+                    seen[j] = seen[i] | masks[j]
                 order[j] = tick
                 tick += 1
                 heapq.heappush(heap, (-u, int(order[j]), j))
