@@ -26,13 +26,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from octosplat.core.errors import ValidationError
 from octosplat.core.types import Frame
 from octosplat.io.bag_replay import BagFrameSource, ReplayStats, inspect_bag, read_bag
 from octosplat.io.bag_topics import BagTopics
-from octosplat.io.ros_messages import camera_info_msg, image_msg, pose_stamped_msg, typestore
+from octosplat.io.ros_messages import frame_messages, typestore
 
 log = logging.getLogger(__name__)
 
@@ -132,23 +130,9 @@ class BagRecorder:
             raise ValidationError("bag", str(self.path), "an open recorder")
         if not isinstance(frame, Frame):
             raise ValidationError("frame", type(frame).__name__, "a Frame")
-        t = self.topics
         s = self._stamp(frame, stamp)
-        cam = t.camera_frame
-        self._put(t.camera_info, camera_info_msg(frame.intrinsics, s, cam), s)
-        self._put(t.pose, pose_stamped_msg(frame.T_world_cam, s, t.world_frame), s)
-        self._put(t.color, image_msg(frame.rgb, "rgb8", s, cam), s)
-        self._put(t.depth, image_msg(frame.depth, "32FC1", s, cam), s)
-        if frame.labels is not None:
-            self._put(t.labels, image_msg(frame.labels.astype(np.uint8), "mono8", s, cam), s)
-            self._put(t.confidence, image_msg(frame.confidence, "32FC1", s, cam), s)
-        gt = frame.ground_truth
-        if gt is not None:
-            self._put(t.gt_labels, image_msg(np.asarray(gt.labels).astype(np.uint8), "mono8", s, cam), s)
-            self._put(t.gt_depth, image_msg(np.asarray(gt.depth, dtype=np.float32), "32FC1", s, cam), s)
-            self._put(
-                t.gt_instances, image_msg(np.asarray(gt.instances).astype(np.int32), "32SC1", s, cam), s
-            )
+        for topic, msg in frame_messages(frame, self.topics, s):
+            self._put(topic, msg, s)
         self.frames_written += 1
         if self.durable:
             self._seal()

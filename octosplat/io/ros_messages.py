@@ -349,3 +349,33 @@ def decode_transform(transform: Any) -> np.ndarray:
     if not np.all(np.isfinite(T)):
         raise MessageError("transform.translation", T[:3, 3].tolist(), "finite coordinates")
     return T
+
+
+def frame_messages(frame: Any, topics: Any, stamp: int) -> list[tuple[str, Any]]:
+    """The standard ROS 2 messages of one frame as ``(topic, message)`` pairs, one header stamp.
+
+    Camera info, pose (``geometry_msgs/PoseStamped`` in ``topics.world_frame``), colour
+    (``rgb8``), depth (``32FC1`` metres), and when present labels (``mono8``), confidence
+    (``32FC1``) and the simulator's ground truth. Topics set to None are left out.
+
+    Args:
+        frame: a :class:`~octosplat.core.types.Frame`.
+        topics: a :class:`~octosplat.io.bag_topics.BagTopics`.
+        stamp: header stamp in nanoseconds.
+    """
+    t, s, cam = topics, int(stamp), topics.camera_frame
+    out: list[tuple[str | None, Any]] = [
+        (t.camera_info, camera_info_msg(frame.intrinsics, s, cam)),
+        (t.pose, pose_stamped_msg(frame.T_world_cam, s, t.world_frame)),
+        (t.color, image_msg(frame.rgb, "rgb8", s, cam)),
+        (t.depth, image_msg(frame.depth, "32FC1", s, cam)),
+    ]
+    if frame.labels is not None:
+        out.append((t.labels, image_msg(frame.labels.astype(np.uint8), "mono8", s, cam)))
+        out.append((t.confidence, image_msg(frame.confidence, "32FC1", s, cam)))
+    gt = frame.ground_truth
+    if gt is not None:
+        out.append((t.gt_labels, image_msg(np.asarray(gt.labels).astype(np.uint8), "mono8", s, cam)))
+        out.append((t.gt_depth, image_msg(np.asarray(gt.depth, dtype=np.float32), "32FC1", s, cam)))
+        out.append((t.gt_instances, image_msg(np.asarray(gt.instances).astype(np.int32), "32SC1", s, cam)))
+    return [(topic, msg) for topic, msg in out if topic is not None]

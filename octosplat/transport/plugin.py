@@ -8,3 +8,6 @@ def octosplat_register_transports(register):
     from octosplat.transport.inprocess import InProcessTransport
 
     register(InProcessTransport)
+    from octosplat.transport.zenoh_transport import ZenohTransport
+
+    register(ZenohTransport)
