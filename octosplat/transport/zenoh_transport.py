@@ -86,7 +86,7 @@ class ZenohTransport(Transport):
             0.015, ge=0, description="Seconds two stamps may differ within one frame."
         )
         expect_labels: bool = Field(
-            False, description="Frames carry labels and confidence (segmented on the robot); else segmented here."
+            False, description="Frames carry labels and confidence (segmented upstream); else segmented here."
         )
         max_pending: int = Field(16, ge=1, description="Incomplete frames kept before the oldest is dropped.")
         max_frames: int = Field(4, ge=1, description="Complete frames buffered before the oldest is dropped.")
