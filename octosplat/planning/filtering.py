@@ -126,35 +126,44 @@ class CollisionChecker:
     def _touch_occupied(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """[M] bool: the sphere at each point touches an occupied voxel cube (exact for the
         nearest few voxels, which covers radii up to about a voxel)."""
+        hit = np.zeros(len(points), dtype=bool)
         if self._occupied is None or len(points) == 0:
-            return np.zeros(len(points), dtype=bool)
+            return hit
         bound = float(radius.max()) + self._half * np.sqrt(3.0) + 1e-9
         k = min(_NEAREST, self._occupied.n)
         dist, idx = self._occupied.query(points, k=k, distance_upper_bound=bound)
         dist, idx = dist.reshape(len(points), k), idx.reshape(len(points), k)
-        hit = np.isfinite(dist)
-        centres = self._occupied.data[np.where(hit, idx, 0)]
+        found = np.isfinite(dist)
+        centres = self._occupied.data[np.where(found, idx, 0)]
         gap = np.maximum(np.abs(points[:, None, :] - centres) - self._half, 0.0)
         touch = np.linalg.norm(gap, axis=2) <= radius[:, None]
-        return np.any(touch & hit, axis=1)
+        return np.any(touch & found, axis=1)
 
-    def _near_occupied(self, points: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """[M] bool: an occupied voxel centre lies within ``unknown_margin`` + radius."""
+    def _nearest_occupied(self, points: np.ndarray, bound: float) -> np.ndarray:
+        """[M] distance to the nearest occupied voxel centre (inf beyond ``bound`` metres)."""
         if self._occupied is None or len(points) == 0:
-            return np.zeros(len(points), dtype=bool)
-        reach = self.config.unknown_margin + radius
-        dist, _ = self._occupied.query(points, k=1, distance_upper_bound=float(reach.max()) + 1e-9)
-        return dist <= reach
+            return np.full(len(points), np.inf)
+        return self._occupied.query(points, k=1, distance_upper_bound=bound)[0]
 
     def points_collide(self, points: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
         """[M] bool for world points [M, 3] with sphere radii [M] (or one radius), metres."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (len(points),))
+        hit = np.zeros(len(points), dtype=bool)
         away = np.ones(len(points), dtype=bool)
         if self._here is not None and len(points):
             away = self._here.query(points, k=1)[0] > self.config.free_radius
-        hit = away & self._touch_occupied(points, radius)
-        maybe = away & ~hit & self._near_occupied(points, radius)
+        # One nearest-centre query decides which points can touch an occupied voxel and which
+        # are near enough to one for unknown space to count.
+        touch_reach = radius + self._half * np.sqrt(3.0)
+        near_reach = radius + self.config.unknown_margin
+        d = np.full(len(points), np.inf)
+        d[away] = self._nearest_occupied(
+            points[away], float(np.maximum(touch_reach, near_reach).max()) + 1e-9
+        )
+        close = np.flatnonzero(d <= touch_reach)
+        hit[close] = self._touch_occupied(points[close], radius[close])
+        maybe = ~hit & (d <= near_reach)
         for r in np.unique(radius[maybe]):
             sel = np.flatnonzero(maybe & (radius == r))
             hit[sel] = np.asarray(self.occupancy.collides(points[sel], float(r)), dtype=bool)
