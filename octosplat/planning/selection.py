@@ -79,8 +79,11 @@ def normalise_per_category(viewpoints: Sequence[Viewpoint], raw: np.ndarray) -> 
 
 def top_k(viewpoints: Sequence[Viewpoint], k: int) -> list[Viewpoint]:
     """The ``k`` viewpoints of highest ``gain``, best first (stable: the earlier wins a tie)."""
-    order = np.argsort([-vp.gain for vp in viewpoints], kind="stable")
-    return [viewpoints[i] for i in order[:k]]
+    return [viewpoints[i] for i in _best_indices(np.array([vp.gain for vp in viewpoints]), k)]
+
+
+def _best_indices(gains: np.ndarray, k: int) -> np.ndarray:
+    return np.argsort(-np.asarray(gains, dtype=np.float64), kind="stable")[:k]
 
 
 def merge_near_duplicates(
@@ -267,8 +270,8 @@ def plan_step(
     norm = normalise_per_category(free, raw)
     for vp, g in zip(free, norm):
         vp.gain = float(g)
-    raw_of = {id(vp): r for vp, r in zip(free, raw)}
-    best = top_k(free, config.top_k)
+    order = _best_indices(norm, config.top_k)
+    best = [free[i] for i in order]
     counts["top_k"] = len(best)
     lap("gains")
 
@@ -287,7 +290,7 @@ def plan_step(
     counts["executed"] = len(chosen)
     lap("graph")
     timings["total"] = time.perf_counter() - t_start
-    return PlanStepResult(chosen, best, frontiers, np.array([raw_of[id(vp)] for vp in best]), timings, counts)
+    return PlanStepResult(chosen, best, frontiers, raw[order], timings, counts)
 
 
 __all__ = [
