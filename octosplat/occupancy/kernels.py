@@ -26,8 +26,8 @@ SOURCES = [Path(__file__).with_name("voxel_kernels.cpp")]
 EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """keys [M, 3] int64, votes [M, C] float32, hits [M] int32, stats [3] int64 (valid, rejected, beyond)."""
 
-CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-"""offsets [R + 1] int64, keys [V, 3] int64, pool index [V] int64 (-1 unknown), log-odds [V] float32."""
+CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""offsets [R + 1] int64, centres [V, 3], state [V] int8, p_occ [V], class distribution [V, 1 + C]."""
 
 
 def build_native() -> Any:
@@ -152,7 +152,9 @@ class NativeKernels:
         tmax: np.ndarray,
         grid: GridView,
         pool: np.ndarray,
+        resolution: float,
         threshold: float,
+        prior: float,
     ) -> CastResult:
         """See :func:`octosplat.occupancy.reference.cast_rays`."""
         import torch
@@ -164,7 +166,9 @@ class NativeKernels:
             torch.from_numpy(grid.block_index),
             _t(grid.meta),
             torch.from_numpy(pool),
+            float(resolution),
             float(threshold),
+            float(prior),
             self.threads,
         )
         return tuple(t.numpy() for t in out)  # type: ignore[return-value]
@@ -193,8 +197,8 @@ class ReferenceKernels:
     def apply_frame(self, *args) -> np.ndarray:  # noqa: D102
         return reference.apply_frame(*args)
 
-    def cast_rays(self, origins, dirs, tmax, grid, pool, threshold) -> CastResult:  # noqa: D102
-        return reference.cast_rays(origins, dirs, tmax, grid, pool, threshold)
+    def cast_rays(self, *args) -> CastResult:  # noqa: D102
+        return reference.cast_rays(*args)
 
 
 _WARNED: set[str] = set()

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from octosplat.occupancy.blocks import GridView
+from octosplat.occupancy.sensor_model import categorical
 
 BIG = float(np.finfo(np.float64).max)
 
@@ -312,36 +313,38 @@ def cast_rays(
     tmax: np.ndarray,
     grid: GridView,
     pool: np.ndarray,
+    resolution: float,
     threshold: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    prior: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Walk rays (voxel units) up to their first occupied voxel or range (twin of ``cast_rays``).
 
     Returns:
-        offsets [R + 1] int64, keys [V, 3] int64, pool index [V] int64 (-1: unknown),
-        occupancy log-odds [V] float32 (0 for unknown voxels).
+        offsets [R + 1] int64, centres [V, 3] float64 (m), state [V] int8, p_occ [V] float64 (0.5
+        for unknown voxels) and class distributions [V, 1 + C] float64 (the prior's when unknown).
     """
     logodds, stamp = _views(pool)
+    C = logodds.shape[1]
     offsets = [0]
     keys: list[tuple[int, int, int]] = []
-    index: list[int] = []
-    occ: list[float] = []
+    h: list[np.ndarray] = []
+    state: list[int] = []
     for r in range(len(origins)):
         for key in ray_walk(origins[r], dirs[r], float(tmax[r])):
             idx = grid.index(key)
             known = idx >= 0 and stamp[idx] > 0
-            L = float(_logsumexp32(logodds[idx])) if known else 0.0
             keys.append(key)
-            index.append(idx if known else -1)
-            occ.append(L)
-            if known and L >= threshold:
+            h.append(logodds[idx].astype(np.float64) if known else np.full(C, prior))
+            occupied = known and _logsumexp32(logodds[idx]) >= threshold
+            state.append(1 if occupied else (0 if known else -1))
+            if occupied:
                 break
         offsets.append(len(keys))
-    return (
-        np.array(offsets, dtype=np.int64),
-        np.array(keys, dtype=np.int64).reshape(-1, 3),
-        np.array(index, dtype=np.int64),
-        np.array(occ, dtype=np.float32),
-    )
+    k = np.array(keys, dtype=np.int64).reshape(-1, 3)
+    probs = categorical(np.array(h).reshape(-1, C))
+    st = np.array(state, dtype=np.int8)
+    p_occ = np.where(st >= 0, 1.0 - probs[:, 0], 0.5)
+    return np.array(offsets, dtype=np.int64), (k + 0.5) * resolution, st, p_occ, probs
 
 
 def _logsumexp32(h: np.ndarray) -> np.float32:

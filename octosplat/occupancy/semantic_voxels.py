@@ -446,21 +446,17 @@ class SemanticVoxelMap(OccupancyMap):
         """
         o, d, t = check_rays(origins, directions, max_range)
         with self._lock:
-            offsets, keys, idx, L = self.kernels.cast_rays(
+            offsets, centres, state, p_occ, probs = self.kernels.cast_rays(
                 o * self.inv_res,
                 d,
                 t * self.inv_res,
                 self.grid.view(),
                 self.grid.pool,
+                self.resolution,
                 self.model.occupancy_threshold,
+                self.model.prior,
             )
-            known = idx >= 0
-            h = np.full((len(idx), self.num_classes), self.model.prior, dtype=np.float32)
-            h[known] = self.grid.logodds[idx[known]]
-        state = np.full(len(idx), UNKNOWN, dtype=np.int8)
-        state[known] = np.where(L[known] >= self.model.occupancy_threshold, OCCUPIED, FREE)
-        p_occ = np.where(known, 1.0 / (1.0 + np.exp(-L.astype(np.float64))), 0.5)
-        return RayRuns(offsets, (keys + 0.5) * self.resolution, state, p_occ, categorical(h))
+        return RayRuns(offsets, centres, state, p_occ, probs)
 
     # ------------------------------------------------------------------------------ collisions
     def collides(self, points: np.ndarray, radius: float = 0.0) -> np.ndarray:

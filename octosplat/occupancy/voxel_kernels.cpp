@@ -14,6 +14,10 @@
 #include <memory>
 #include <vector>
 
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 #if defined(__clang__)
 #pragma clang fp contract(off)
 #elif defined(__GNUC__)
@@ -539,48 +543,99 @@ inline void cast_one(const Grid& g, const Pool& P, float thr, const double* O, c
 
 }  // namespace
 
-// Cast rays (origins, unit directions and ranges in voxel units). Returns offsets [R+1], keys [V, 3],
-// pool index [V] (-1: unknown) and occupancy log-odds [V] (0 for unknown voxels).
+// One voxel crossed by a ray, as the walk found it.
+struct Crossing {
+  int64_t key[3];
+  int64_t idx;  // pool index, -1 when unknown
+  float L;      // occupancy log-odds (0 when unknown)
+};
+
+// Cast rays (origins, unit directions and ranges in voxel units) in one pass: each thread walks a
+// contiguous range of rays into its own buffer, then writes its part of the outputs. params: resolution
+// (m), occupancy threshold (log-odds), prior class log-odds. Returns offsets [R+1] int64, centres [V, 3]
+// float64 (m), state [V] int8 (-1 unknown, 0 free, 1 occupied), p_occ [V] float64 (0.5 unknown) and the
+// class distribution [V, 1 + C] float64 (free first; the prior's for unknown voxels).
 std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, torch::Tensor tmax,
                                      torch::Tensor block_index, torch::Tensor meta, torch::Tensor pool,
-                                     double threshold, int64_t threads) {
+                                     double resolution, double threshold, double prior, int64_t threads) {
   const Grid g = make_grid(block_index, meta);
   const Pool P = make_pool(pool);
-  const int64_t R = origins.size(0);
+  const int64_t R = origins.size(0), C = P.C, K = C + 1;
   const double* O = origins.data_ptr<double>();
   const double* D = dirs.data_ptr<double>();
   const double* T = tmax.data_ptr<double>();
   const float thr = float(threshold);
+  const int nt = R > 256 ? int(std::max<int64_t>(1, threads)) : 1;
+  std::vector<std::vector<Crossing>> bufs(nt);
+  std::vector<int64_t> base(nt + 1, 0);
   auto offsets = torch::empty({R + 1}, torch::kInt64);
   int64_t* off = offsets.data_ptr<int64_t>();
-  off[0] = 0;
-#pragma omp parallel for num_threads(threads) schedule(dynamic, 32) if (R > 256)
-  for (int64_t r = 0; r < R; ++r) {
-    int64_t count = 0;
-    cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t*, int64_t, float) { ++count; });
-    off[r + 1] = count;
+  torch::Tensor centres, state, pocc, probs;
+  // the prior's distribution, for unknown voxels
+  std::vector<double> prior_probs(K);
+  {
+    double z = 1.0;
+    for (int64_t c = 0; c < C; ++c) z += std::exp(prior);
+    prior_probs[0] = 1.0 / z;
+    for (int64_t c = 0; c < C; ++c) prior_probs[1 + c] = std::exp(prior) / z;
   }
-  for (int64_t r = 0; r < R; ++r) off[r + 1] += off[r];
-  const int64_t V = off[R];
-  auto keys = torch::empty({V, 3}, torch::kInt64);
-  auto index = torch::empty({V}, torch::kInt64);
-  auto occ = torch::empty({V}, torch::kFloat32);
-  int64_t* kd = keys.data_ptr<int64_t>();
-  int64_t* id = index.data_ptr<int64_t>();
-  float* od = occ.data_ptr<float>();
-#pragma omp parallel for num_threads(threads) schedule(dynamic, 32) if (R > 256)
-  for (int64_t r = 0; r < R; ++r) {
-    int64_t pos = off[r];
-    cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t* v, int64_t idx, float L) {
-      kd[3 * pos] = v[0];
-      kd[3 * pos + 1] = v[1];
-      kd[3 * pos + 2] = v[2];
-      id[pos] = idx;
-      od[pos] = L;
-      ++pos;
-    });
+#pragma omp parallel num_threads(nt)
+  {
+#ifdef _OPENMP
+    const int t = omp_get_thread_num();
+#else
+    const int t = 0;
+#endif
+    std::vector<Crossing>& buf = bufs[t];
+#pragma omp for schedule(static)
+    for (int64_t r = 0; r < R; ++r) {
+      const size_t start = buf.size();
+      cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t* v, int64_t idx, float L) {
+        buf.push_back(Crossing{{v[0], v[1], v[2]}, idx, L});
+      });
+      off[r + 1] = int64_t(buf.size() - start);
+    }
+#pragma omp single
+    {
+      off[0] = 0;
+      for (int64_t r = 0; r < R; ++r) off[r + 1] += off[r];
+      for (int i = 0; i < nt; ++i) base[i + 1] = base[i] + int64_t(bufs[i].size());
+      const int64_t V = base[nt];
+      centres = torch::empty({V, 3}, torch::kFloat64);
+      state = torch::empty({V}, torch::kInt8);
+      pocc = torch::empty({V}, torch::kFloat64);
+      probs = torch::empty({V, K}, torch::kFloat64);
+    }
+    double* cd = centres.data_ptr<double>();
+    int8_t* sd = state.data_ptr<int8_t>();
+    double* pd = pocc.data_ptr<double>();
+    double* qd = probs.data_ptr<double>();
+    for (size_t i = 0; i < buf.size(); ++i) {
+      const Crossing& x = buf[i];
+      const int64_t v = base[t] + int64_t(i);
+      for (int a = 0; a < 3; ++a) cd[3 * v + a] = (double(x.key[a]) + 0.5) * resolution;
+      double* q = qd + K * v;
+      if (x.idx < 0) {
+        sd[v] = -1;
+        pd[v] = 0.5;
+        for (int64_t k = 0; k < K; ++k) q[k] = prior_probs[k];
+        continue;
+      }
+      sd[v] = x.L >= thr ? 1 : 0;
+      const float* hv = P.h(x.idx);
+      double top = 0.0;
+      for (int64_t c = 0; c < C; ++c) top = std::max(top, double(hv[c]));
+      double z = std::exp(-top);
+      q[0] = z;
+      for (int64_t c = 0; c < C; ++c) {
+        q[1 + c] = std::exp(double(hv[c]) - top);
+        z += q[1 + c];
+      }
+      for (int64_t k = 0; k < K; ++k) q[k] /= z;
+      pd[v] = 1.0 - q[0];
+    }
   }
-  return {offsets, keys, index, occ};
+  return {offsets, centres, state, pocc, probs};
 }
 
 #if defined(__GNUC__) && !defined(__clang__)
