@@ -183,29 +183,33 @@ class CollisionChecker:
         bad |= self.points_collide(pts.reshape(-1, 3), radii.reshape(-1)).reshape(pts.shape[:2]).any(axis=1)
         return bad
 
+    def _steps(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """[K] samples per path so that no joint moves more than ``path_step`` between them."""
+        return np.maximum(1, np.ceil(np.abs(q_to - q_from).max(axis=1) / self.config.path_step)).astype(
+            np.int64
+        )
+
     def segments_collide(
-        self, q_from: np.ndarray, q_to: np.ndarray, include_start: bool = False
+        self, q_from: np.ndarray, q_to: np.ndarray, include_start: bool = False, include_goal: bool = True
     ) -> np.ndarray:
         """[K] bool: the straight joint paths ``q_from`` [K, 6] (or [6]) -> ``q_to`` [K, 6] collide.
 
         Paths are sampled so that no joint moves more than ``path_step`` between samples; the
-        goal is always checked, the start only with ``include_start`` (the arm is there already).
+        start is checked only with ``include_start`` (the arm is there already), the goal unless
+        ``include_goal`` is off (when it was checked on its own).
         """
         q_to = np.asarray(q_to, dtype=np.float64).reshape(-1, 6)
         q_from = np.broadcast_to(np.asarray(q_from, dtype=np.float64), q_to.shape)
         if len(q_to) == 0:
             return np.zeros(0, dtype=bool)
-        steps = np.maximum(1, np.ceil(np.abs(q_to - q_from).max(axis=1) / self.config.path_step)).astype(
-            np.int64
-        )
+        steps = self._steps(q_from, q_to)
         first = 0 if include_start else 1
-        counts = steps + 1 - first
+        counts = steps + int(include_goal) - first
         owner = np.repeat(np.arange(len(q_to)), counts)
         offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
         j = np.arange(counts.sum()) - np.repeat(offsets, counts) + first
         t = (j / steps[owner])[:, None]
-        samples = q_from[owner] * (1.0 - t) + q_to[owner] * t
-        bad = self.configs_collide(samples)
+        bad = self.configs_collide(q_from[owner] * (1.0 - t) + q_to[owner] * t)
         return np.bincount(owner, weights=bad, minlength=len(q_to)) > 0
 
     # -- candidates -------------------------------------------------------------------------
@@ -228,9 +232,9 @@ class CollisionChecker:
         keep = ~at_pose
         if self.config.check_path and current_joints is not None and keep.any():
             idx = np.flatnonzero(keep)
-            on_path = self.segments_collide(np.asarray(current_joints, dtype=np.float64), q[idx])
+            start = np.asarray(current_joints, dtype=np.float64)
+            on_path = self.segments_collide(start, q[idx], include_goal=False)
             keep[idx[on_path]] = False
             stats.dropped_path = int(on_path.sum())
-            steps = np.ceil(np.abs(q[idx] - current_joints).max(axis=1) / self.config.path_step)
-            stats.samples += int(np.maximum(steps, 1).sum())
+            stats.samples += int(self._steps(start, q[idx]).sum()) - len(idx)
         return [vp for vp, k in zip(with_q, keep) if k], stats
