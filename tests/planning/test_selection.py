@@ -5,11 +5,18 @@ from __future__ import annotations
 import logging
 
 import numpy as np
+import pytest
 
 from octosplat.core.geometry import look_at
-from octosplat.core.types import CameraIntrinsics, Frame, SemanticClass, Viewpoint
-from octosplat.planning.selection import informative_voxels, normalise_per_category, top_k
+from octosplat.core.types import CameraIntrinsics, Frame, SemanticClass, Target, Viewpoint
+from octosplat.planning.filtering import CollisionChecker
+from octosplat.planning.sampling import SamplerConfig
+from octosplat.planning.selection import STAGES, informative_voxels, normalise_per_category, plan_step, top_k
+from octosplat.planning.targets import targets_from_gaussians
 from octosplat.plugins import get_registry
+from octosplat.robot.config import RobotConfig
+from octosplat.robot.model import ArmModel
+from octosplat.robot.reachability import ReachabilityTable
 
 
 def _vp(kind: str, gain: float = 0.0) -> Viewpoint:
@@ -60,3 +67,124 @@ def test_informative_voxels_see_unknown_space_only():
     assert len(v_away) > 5 * max(len(v_seen), 1)
     assert len(np.intersect1d(v_seen, v_away)) <= 2  # different space (the camera's own voxel at most)
     assert informative_voxels(occ, [], K) == []
+
+
+# ----------------------------------------------------------------------------- full planning steps
+
+HOME = np.array([0.0, 0.0, np.pi / 2, 0.0, np.pi / 2, 0.0])  # arm raised, camera looking down
+
+
+@pytest.fixture(scope="module")
+def world():
+    registry = get_registry()
+    scene_cls = registry.get("scene", "greenhouse")
+    scene = scene_cls(scene_cls.Config(depth_noise={"enabled": False}))
+    arm = ArmModel(RobotConfig(grid=[24, 17, 17, 12, 13]))
+    table = ReachabilityTable.build(arm)
+    truth = scene.ground_truth()
+    points = np.asarray(truth.points, dtype=np.float64)
+    targets = targets_from_gaussians(points, np.tile([0.05, 0.9, 0.05], (len(points), 1)))
+    gains = {
+        "exploration": registry.get("gain", "uvc")(registry.get("gain", "uvc").Config()),
+        "exploitation": registry.get("gain", "osamcep")(registry.get("gain", "osamcep").Config()),
+    }
+    return scene, table, targets, gains
+
+
+def _planner(**options):
+    cls = get_registry().get("planner", "graph")
+    return cls(cls.Config(**options))
+
+
+def _current(table, T_base, q=HOME) -> Viewpoint:
+    return Viewpoint(
+        table.model.camera_pose_world(q, T_base)[0], kind="current", joints=q, T_world_base=T_base
+    )
+
+
+def _check_executable(result, table, occupancy, T_base, current):
+    arm = table.model
+    assert 0 < len(result.viewpoints) <= 4
+    for vp in result.viewpoints:
+        assert arm.within_limits(vp.joints).all()
+        np.testing.assert_allclose(arm.camera_pose_world(vp.joints, T_base)[0], vp.T_world_cam, atol=1e-9)
+        np.testing.assert_array_equal(vp.T_world_base, T_base)
+        assert vp.kind in ("exploitation", "exploration", "bootstrap")
+    checker = CollisionChecker(occupancy, arm, T_base, current.joints, SamplerConfig().collision)
+    q = np.stack([vp.joints for vp in result.viewpoints])
+    assert not checker.segments_collide(current.joints, q[:1]).any()  # the first motion is free
+    if len(q) > 1:
+        assert not checker.segments_collide(q[:-1], q[1:]).any()  # and so is every next one
+    c = result.counts
+    assert c["sampled"] >= c["reachable"] >= c["collision_free"] >= c["top_k"] >= c["executed"]
+    assert set(STAGES) <= set(result.timings) and result.timings["total"] > 0
+
+
+def test_planning_steps_on_a_simulated_row(world):
+    scene, table, targets, gains = world
+    T_base = scene.base_waypoints()[0]
+    occupancy = _map()
+    current = _current(table, T_base)
+    K = CameraIntrinsics.from_fov(160, 120, 69.4)
+    kinds = []
+    for _ in range(2):
+        result = plan_step(occupancy, table, _planner(), gains, current, T_base, SamplerConfig(), targets, K)
+        _check_executable(result, table, occupancy, T_base, current)
+        assert all(0.0 <= vp.gain <= 1.0 for vp in result.candidates)
+        for vp in result.viewpoints:
+            frame = scene.observe(K, vp.T_world_cam)
+            gt = frame.ground_truth
+            occupancy.integrate(frame.with_segmentation(gt.labels, np.ones(gt.labels.shape, np.float32)))
+            kinds.append(vp.kind)
+        current = Viewpoint(vp.T_world_cam, kind="current", joints=vp.joints, T_world_base=T_base)
+    assert len(occupancy.occupied_points(int(SemanticClass.FRUIT))) > 0
+    assert "exploitation" in kinds
+
+
+def test_union_utility_plans_too(world):
+    scene, table, targets, gains = world
+    T_base = scene.base_waypoints()[0]
+    occupancy = _map()
+    current = _current(table, T_base)
+    result = plan_step(
+        occupancy, table, _planner(utility="union"), gains, current, T_base, SamplerConfig(), targets
+    )
+    _check_executable(result, table, occupancy, T_base, current)
+
+
+def test_unreachable_target_is_reported_and_skipped(world, caplog):
+    scene, table, targets, gains = world
+    T_base = scene.base_waypoints()[0]
+    far = Target(centroid=T_base[:3, 3] + np.array([0.0, 0.0, 3.0]))
+    with caplog.at_level(logging.INFO, logger="octosplat.planning"):
+        result = plan_step(
+            _map(), table, _planner(), gains, _current(table, T_base), T_base, SamplerConfig(), [far]
+        )
+    assert "outside the arm's workspace" in caplog.text
+    assert all(vp.kind != "exploitation" for vp in result.candidates)
+
+
+def test_near_duplicate_viewpoints_are_merged():
+    from octosplat.planning.selection import merge_near_duplicates
+
+    def at(x, yaw_deg=0.0, kind="exploration", target=None):
+        a = np.deg2rad(yaw_deg)
+        return Viewpoint(
+            look_at(np.array([x, 0.0, 0.5]), np.array([x + np.cos(a), np.sin(a), 0.5])), kind, target
+        )
+
+    vps = [
+        at(0.0),
+        at(0.01),
+        at(0.02, 30.0),
+        at(0.2),
+        at(0.0, kind="bootstrap"),
+        at(0.0, kind="exploitation", target=1),
+    ]
+    vps.append(at(0.005, kind="exploitation", target=2))
+    errors = np.array([0.05, 0.0, 0.01, 0.01, 0.02, 0.0, 0.0])
+    kept = merge_near_duplicates(vps, errors, 0.03, 10.0)
+    # 0 and 4 merge into 1 (smaller error; bootstrap is exploration too); 2 turns away; 3 is far;
+    # the exploitation views look at different targets
+    assert [next(i for i, v in enumerate(vps) if v is k) for k in kept] == [1, 2, 3, 5, 6]
+    assert len(merge_near_duplicates(vps, errors, 0.0, 0.0)) == 6  # only the identical poses (0, 4)
