@@ -118,17 +118,22 @@ def stereo_occlusion(depth: np.ndarray, fx: float, baseline: float) -> np.ndarra
 def texture_holes(rgb: np.ndarray, cfg: DepthNoiseConfig, rng: np.random.Generator) -> np.ndarray:
     """[H, W] bool: blob-shaped holes where the local texture is too weak for stereo matching.
 
-    Texture is the local contrast, grey-level std over mean in a 7x7 window (matching costs
-    such as normalised cross-correlation do not care about brightness). The chance of a hole
+    Texture is the local contrast, grey-level std over mean in a 7x7 window (measured at half
+    resolution; matching costs such as normalised cross-correlation ignore brightness). The chance of a hole
     rises from 0 at ``texture_threshold`` to ``dropout_rate`` on a flat patch; a correlated
     random field turns the per-pixel chance into coherent blobs rather than salt noise.
     """
-    g = rgb.astype(np.float32).mean(axis=2) / 255.0
-    m = ndimage.uniform_filter(g, 7)
-    var = np.maximum(ndimage.uniform_filter(g * g, 7) - m * m, 0.0)
+    H, W = rgb.shape[:2]
+    h2, w2 = H // 2, W // 2
+    # measured at half resolution (a 4x4 window there is about the full-resolution 7x7 one)
+    g = rgb[: 2 * h2, : 2 * w2].astype(np.float32).reshape(h2, 2, w2, 2, 3).mean(axis=(1, 3, 4)) / 255.0
+    m = ndimage.uniform_filter(g, 4)
+    var = np.maximum(ndimage.uniform_filter(g * g, 4) - m * m, 0.0)
     contrast = np.sqrt(var) / (m + 0.02)
-    p = cfg.dropout_rate * np.clip(1.0 - contrast / cfg.texture_threshold, 0.0, 1.0)
-    field = correlated_field(g.shape, 4, rng)
+    p_half = cfg.dropout_rate * np.clip(1.0 - contrast / cfg.texture_threshold, 0.0, 1.0)
+    p = np.zeros((H, W), np.float32)
+    p[: 2 * h2, : 2 * w2] = np.repeat(np.repeat(p_half, 2, axis=0), 2, axis=1)
+    field = correlated_field((H, W), 4, rng)
     with np.errstate(divide="ignore"):
         threshold = ndtri(np.clip(p, 0.0, 1.0)).astype(np.float32)
     return field < threshold

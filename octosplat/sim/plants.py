@@ -41,18 +41,20 @@ class Detail:
         small_fruit_grid: the same for tomatoes and limes.
         tube_sides: vertices per stem ring.
         tube_points: points along a branch.
+        twigs: mesh petioles and peduncles (invisible beyond a couple of metres).
     """
 
-    leaf_grid: tuple[int, int] = (7, 5)
+    leaf_grid: tuple[int, int] = (6, 4)
     fruit_grid: tuple[int, int] = (24, 14)
     small_fruit_grid: tuple[int, int] = (16, 10)
-    tube_sides: int = 6
+    tube_sides: int = 5
     tube_points: int = 8
+    twigs: bool = True
 
 
 FULL_DETAIL = Detail()
 LOW_DETAIL = Detail(
-    leaf_grid=(4, 3), fruit_grid=(10, 6), small_fruit_grid=(8, 5), tube_sides=4, tube_points=4
+    leaf_grid=(3, 2), fruit_grid=(8, 5), small_fruit_grid=(6, 4), tube_sides=3, tube_points=3, twigs=False
 )
 
 
@@ -210,7 +212,15 @@ class _Skeleton:
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    v = np.asarray(v, np.float64)
+    if v.ndim == 1:  # the common case in the growth loops: skip numpy's general machinery
+        return v / np.sqrt(v @ v)
+    return v / np.sqrt(np.einsum("...i,...i->...", v, v))[..., None]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs ~20 us of overhead per call)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _wander_path(
@@ -418,18 +428,13 @@ def _fruit_group(
 
 
 def _stem_group(sk: _Skeleton, colour, detail: Detail, rng: np.random.Generator) -> ObjectGroup:
-    meshes = []
-    n = max(len(p) for p in sk.paths)
-    for p, r in zip(sk.paths, sk.radii):  # resample every branch to the same point count
-        if len(p) != n:
-            t = np.linspace(0, len(p) - 1, n)
-            i = np.minimum(t.astype(int), len(p) - 2)
-            f = (t - i)[:, None]
-            p, r = p[i] * (1 - f) + p[i + 1] * f, r[i] * (1 - f[:, 0]) + r[i + 1] * f[:, 0]
-        meshes.append((p, r))
-    branch = M.tubes(np.array([m[0] for m in meshes]), np.array([m[1] for m in meshes]), detail.tube_sides)
-    parts = [branch]
-    if sk.twigs:
+    parts = []
+    for n in sorted({len(p) for p in sk.paths}):  # one batch per point count
+        group = [(p, r) for p, r in zip(sk.paths, sk.radii) if len(p) == n]
+        parts.append(
+            M.tubes(np.array([g[0] for g in group]), np.array([g[1] for g in group]), detail.tube_sides)
+        )
+    if sk.twigs and detail.twigs:
         a = np.array([t[0] for t in sk.twigs])
         b = np.array([t[1] for t in sk.twigs])
         r = np.array([t[2] for t in sk.twigs])
@@ -512,7 +517,7 @@ def _place_pepper_fruits(sk: _Skeleton, v: PepperVariant, t: M.SphereTemplate, r
             out = np.array([np.cos(az), np.sin(az), 0.0])
             tilt = rng.uniform(0.0, 0.35)
             axis = _unit(UP * np.cos(tilt) + out * np.sin(tilt))  # stem end up, leaning outwards
-            R = M.axis_angle(np.cross(UP, axis) + 1e-9, [np.arccos(np.clip(axis @ UP, -1, 1))])[0]
+            R = M.axis_angle(_cross(UP, axis) + 1e-9, [np.arccos(np.clip(axis @ UP, -1, 1))])[0]
             R = R @ M.rotation_z(rng.uniform(0, 2 * np.pi))
             probe = _PlacedFruit.make(t, np.zeros(3), R, radii, radial)
             offset = probe.extents[:2].max() + 0.012
@@ -605,7 +610,7 @@ def _pack_truss(
     """
     n = len(radii)
     d = _unit(direction)
-    side = _unit(np.cross(d, UP) + 1e-6)
+    side = _unit(_cross(d, UP) + 1e-6)
     pos = np.array(
         [
             anchor + d * (radii[0] + i * 1.3 * radii.mean()) + side * ((-1) ** i) * 0.6 * radii[i]
@@ -615,23 +620,26 @@ def _pack_truss(
     pos += rng.normal(scale=0.003, size=pos.shape)
     need = radii[:, None] + radii[None, :] + gap
     chain = need[np.arange(1, n), np.arange(n - 1)]
-    off_diag = 1 - np.eye(n)
+    eye = np.eye(n)
     for _ in range(120):
         diff = pos[:, None] - pos[None]
-        dist = np.linalg.norm(diff, axis=2) + np.eye(n)
-        push = np.clip(need - dist, 0, None) * off_diag
-        pos += 0.5 * (push[:, :, None] * diff / dist[:, :, None]).sum(axis=1)
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)) + eye
+        push = np.maximum(need - dist, 0.0) * (1.0 - eye)
+        step = 0.5 * np.einsum("ij,ijk->ik", push / dist, diff)
         # cohesion: each fruit drifts towards its predecessor on the truss (keeps the cluster tight)
         v = pos[:-1] - pos[1:]
-        dv = np.maximum(np.linalg.norm(v, axis=1), 1e-9)
-        pos[1:] += (0.3 * np.clip(dv - chain, 0, None) / dv)[:, None] * v
+        dv = np.maximum(np.sqrt(np.einsum("ij,ij->i", v, v)), 1e-9)
+        step[1:] += (0.3 * np.maximum(dv - chain, 0.0) / dv)[:, None] * v
+        pos += step
+        if np.abs(step).max() < 2e-5:  # settled
+            break
     for _ in range(50):  # hard separation
         diff = pos[:, None] - pos[None]
-        dist = np.linalg.norm(diff, axis=2) + np.eye(n) * 1e3
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff)) + eye * 1e3
         over = need - dist
         if over.max() <= 0:
             break
-        pos += 0.55 * (np.clip(over, 0, None)[:, :, None] * diff / dist[:, :, None]).sum(axis=1)
+        pos += 0.55 * np.einsum("ij,ijk->ik", np.maximum(over, 0.0) / dist, diff)
     return pos
 
 
@@ -721,7 +729,7 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
             frac = 0.35 + 0.65 * j / max(pairs, 1)
             k = min(int(frac * (len(rachis) - 1)), len(rachis) - 2)
             q, tan = rachis[k], _unit(rachis[k + 1] - rachis[k])
-            lat = _unit(np.cross(tan, UP) + 1e-6)
+            lat = _unit(_cross(tan, UP) + 1e-6)
             size = (0.065 + 0.035 * frac) * young
             dirs = [tan] if j == pairs else [_unit(lat + 0.3 * tan), _unit(-lat + 0.3 * tan)]
             for d in dirs:
@@ -729,7 +737,7 @@ def grow_tomato(v: TomatoVariant, rng: np.random.Generator, detail: Detail = FUL
                 nrm = _unit(UP - (UP @ d) * d + rng.normal(scale=0.2, size=3))
                 nrm = _unit(nrm - (nrm @ d) * d)
                 leaflet_sites.append(
-                    (np.stack([d, np.cross(nrm, d), nrm], 1), q, size * rng.uniform(0.85, 1.15))
+                    (np.stack([d, _cross(nrm, d), nrm], 1), q, size * rng.uniform(0.85, 1.15))
                 )
         if i in truss_nodes:
             truss_specs.append((p, -out, len(truss_specs)))

@@ -96,7 +96,7 @@ std::vector<torch::Tensor> shade(torch::Tensor t_hit, torch::Tensor prim, torch:
   float* o_d = depth.data_ptr<float>();
   int64_t* o_i = inst.data_ptr<int64_t>();
   int64_t* o_l = lab.data_ptr<int64_t>();
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(dynamic, 2048)
   for (int64_t i = 0; i < P; ++i) {
     const float* q = ry + 6 * i;
     float c[3];
