@@ -47,24 +47,27 @@ Camera make_camera(const at::Tensor& viewmat, const at::Tensor& K, int64_t width
   return cam;
 }
 
-// Everything the forward computes for one Gaussian and the backward needs again.
+// Everything the forward computes for one Gaussian and the backward needs again. With
+// T = J W R (2x3), the projected covariance is cov2d = T diag(s^2) T^T.
 struct Geometry {
   double mc[3];     // camera-space centre
   double qn[4];     // normalised quaternion (wxyz)
   double qnorm;     // norm of the given quaternion
-  double R[9];      // rotation of the Gaussian (identity without quaternions)
-  double s[3];      // scales
-  double M[9];      // R diag(s)
-  double covc[9];   // camera-space covariance W R S S R^T W^T
-  double J[6];      // 2x3 Jacobian of the projection (row major)
-  double cov2d[3];  // (xx, xy, yy) of J covc J^T, before the dilation
+  double R[9];      // rotation of the Gaussian (identity without quaternions), row major
+  double WR[9];     // W R: the Gaussian's axes in camera coordinates, row major
+  double s2[3];     // squared scales
+  double j00, j02, j11, j12;  // the non-zero entries of the 2x3 projection Jacobian
+  double T[6];      // J W R, row major
+  double cov2d[3];  // (xx, xy, yy) of T diag(s^2) T^T, before the dilation
+  double tx, ty;    // the clamped ray used for the Jacobian, times z
   bool clamp_x, clamp_y;
 };
 
 void quat_to_rotation(const float* q, Geometry& g) {
   const double w0 = q[0], x0 = q[1], y0 = q[2], z0 = q[3];
   g.qnorm = std::sqrt(w0 * w0 + x0 * x0 + y0 * y0 + z0 * z0);
-  const double w = w0 / g.qnorm, x = x0 / g.qnorm, y = y0 / g.qnorm, z = z0 / g.qnorm;
+  const double inv = 1.0 / g.qnorm;
+  const double w = w0 * inv, x = x0 * inv, y = y0 * inv, z = z0 * inv;
   g.qn[0] = w, g.qn[1] = x, g.qn[2] = y, g.qn[3] = z;
   double* R = g.R;
   R[0] = 1 - 2 * (y * y + z * z), R[1] = 2 * (x * y - w * z), R[2] = 2 * (x * z + w * y);
@@ -73,42 +76,37 @@ void quat_to_rotation(const float* q, Geometry& g) {
 }
 
 // Fills g from one Gaussian's parameters; camera z must already be known to be in range.
-void compute_geometry(const float* m, const float* s, const float* q, const Camera& cam, Geometry& g) {
+inline void compute_geometry(const float* m, const float* s, const float* q, const Camera& cam, Geometry& g) {
   for (int r = 0; r < 3; ++r)
     g.mc[r] = cam.W[3 * r] * m[0] + cam.W[3 * r + 1] * m[1] + cam.W[3 * r + 2] * m[2] + cam.t[r];
   if (q != nullptr) {
     quat_to_rotation(q, g);
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c)
+        g.WR[3 * r + c] = cam.W[3 * r] * g.R[c] + cam.W[3 * r + 1] * g.R[3 + c] + cam.W[3 * r + 2] * g.R[6 + c];
   } else {
-    for (int k = 0; k < 9; ++k) g.R[k] = (k % 4 == 0) ? 1.0 : 0.0;
+    for (int e = 0; e < 9; ++e) g.R[e] = (e % 4 == 0) ? 1.0 : 0.0, g.WR[e] = cam.W[e];
   }
-  for (int j = 0; j < 3; ++j) g.s[j] = s[j];
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c) g.M[3 * r + c] = g.R[3 * r + c] * g.s[c];
-  // WM = W M; covc = WM WM^T
-  double WM[9];
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c)
-      WM[3 * r + c] = cam.W[3 * r] * g.M[c] + cam.W[3 * r + 1] * g.M[3 + c] + cam.W[3 * r + 2] * g.M[6 + c];
-  for (int r = 0; r < 3; ++r)
-    for (int c = 0; c < 3; ++c)
-      g.covc[3 * r + c] = WM[3 * r] * WM[3 * c] + WM[3 * r + 1] * WM[3 * c + 1] + WM[3 * r + 2] * WM[3 * c + 2];
+  for (int j = 0; j < 3; ++j) g.s2[j] = double(s[j]) * s[j];
   const double x = g.mc[0], y = g.mc[1], z = g.mc[2];
   const double rz = 1.0 / z, rz2 = rz * rz;
   const double ux = x * rz, uy = y * rz;
   g.clamp_x = !(ux <= cam.lim_xp && ux >= -cam.lim_xn);
   g.clamp_y = !(uy <= cam.lim_yp && uy >= -cam.lim_yn);
-  const double tx = z * std::min(cam.lim_xp, std::max(-cam.lim_xn, ux));
-  const double ty = z * std::min(cam.lim_yp, std::max(-cam.lim_yn, uy));
-  double* J = g.J;
-  J[0] = cam.fx * rz, J[1] = 0.0, J[2] = -cam.fx * tx * rz2;
-  J[3] = 0.0, J[4] = cam.fy * rz, J[5] = -cam.fy * ty * rz2;
-  double JC[6];  // J covc
-  for (int r = 0; r < 2; ++r)
-    for (int c = 0; c < 3; ++c)
-      JC[3 * r + c] = J[3 * r] * g.covc[c] + J[3 * r + 1] * g.covc[3 + c] + J[3 * r + 2] * g.covc[6 + c];
-  g.cov2d[0] = JC[0] * J[0] + JC[1] * J[1] + JC[2] * J[2];
-  g.cov2d[1] = JC[0] * J[3] + JC[1] * J[4] + JC[2] * J[5];
-  g.cov2d[2] = JC[3] * J[3] + JC[4] * J[4] + JC[5] * J[5];
+  g.tx = z * std::min(cam.lim_xp, std::max(-cam.lim_xn, ux));
+  g.ty = z * std::min(cam.lim_yp, std::max(-cam.lim_yn, uy));
+  g.j00 = cam.fx * rz, g.j02 = -cam.fx * g.tx * rz2;
+  g.j11 = cam.fy * rz, g.j12 = -cam.fy * g.ty * rz2;
+  for (int c = 0; c < 3; ++c) {
+    g.T[c] = g.j00 * g.WR[c] + g.j02 * g.WR[6 + c];
+    g.T[3 + c] = g.j11 * g.WR[3 + c] + g.j12 * g.WR[6 + c];
+  }
+  g.cov2d[0] = g.cov2d[1] = g.cov2d[2] = 0.0;
+  for (int c = 0; c < 3; ++c) {
+    g.cov2d[0] += g.T[c] * g.T[c] * g.s2[c];
+    g.cov2d[1] += g.T[c] * g.T[3 + c] * g.s2[c];
+    g.cov2d[2] += g.T[3 + c] * g.T[3 + c] * g.s2[c];
+  }
 }
 
 bool finite_params(const float* m, const float* s, const float* q, float o) {
@@ -223,66 +221,56 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
     const double det = a * c - b * b;
     const double C00 = c / det, C01 = -b / det, C11 = a / det;
     const double G00 = pvc[3 * i], G01 = 0.5 * pvc[3 * i + 1], G11 = pvc[3 * i + 2];
-    // CG = C G; V = -(CG) C
     const double CG00 = C00 * G00 + C01 * G01, CG01 = C00 * G01 + C01 * G11;
     const double CG10 = C01 * G00 + C11 * G01, CG11 = C01 * G01 + C11 * G11;
     const double V00 = -(CG00 * C00 + CG01 * C01), V01 = -(CG00 * C01 + CG01 * C11);
     const double V11 = -(CG10 * C01 + CG11 * C11);
-    const double V[4] = {V00, V01, V01, V11};
-    // mean2d and depth
+    // mean2d = (fx x / z + cx, fy y / z + cy) and depth = z
     const double vmx = pvm[2 * i], vmy = pvm[2 * i + 1];
     double vmc[3] = {cam.fx * rz * vmx, cam.fy * rz * vmy, -(cam.fx * x * vmx + cam.fy * y * vmy) * rz2};
     vmc[2] += pvd[i];
-    // cov2d = J covc J^T: v_covc = J^T V J, v_J = 2 V J covc
-    const double* J = g.J;
-    double VJ[6];
-    for (int r = 0; r < 2; ++r)
-      for (int cc = 0; cc < 3; ++cc) VJ[3 * r + cc] = V[2 * r] * J[cc] + V[2 * r + 1] * J[3 + cc];
-    double vcovc[9];
-    for (int r = 0; r < 3; ++r)
-      for (int cc = 0; cc < 3; ++cc) vcovc[3 * r + cc] = J[r] * VJ[cc] + J[3 + r] * VJ[3 + cc];
-    double vJ[6];
-    for (int r = 0; r < 2; ++r)
-      for (int cc = 0; cc < 3; ++cc)
-        vJ[3 * r + cc] = 2.0 * (VJ[3 * r] * g.covc[cc] + VJ[3 * r + 1] * g.covc[3 + cc] +
-                                VJ[3 * r + 2] * g.covc[6 + cc]);
+    // cov2d = T S^2 T^T: v_T = 2 V T S^2, v_s = 2 s diag(T^T V T)
+    double vT[6];
+    for (int cc = 0; cc < 3; ++cc) {
+      const double t0 = g.T[cc], t1 = g.T[3 + cc];
+      vT[cc] = 2.0 * g.s2[cc] * (V00 * t0 + V01 * t1);
+      vT[3 + cc] = 2.0 * g.s2[cc] * (V01 * t0 + V11 * t1);
+      gs[3 * i + cc] = static_cast<float>(2.0 * ps[3 * i + cc] * (V00 * t0 * t0 + 2.0 * V01 * t0 * t1 + V11 * t1 * t1));
+    }
+    // T = J WR: rows T0 = j00 WR0 + j02 WR2, T1 = j11 WR1 + j12 WR2
+    const double* WR = g.WR;
+    const double vj00 = vT[0] * WR[0] + vT[1] * WR[1] + vT[2] * WR[2];
+    const double vj02 = vT[0] * WR[6] + vT[1] * WR[7] + vT[2] * WR[8];
+    const double vj11 = vT[3] * WR[3] + vT[4] * WR[4] + vT[5] * WR[5];
+    const double vj12 = vT[3] * WR[6] + vT[4] * WR[7] + vT[5] * WR[8];
     // J depends on the camera-space centre (with the field-of-view clamp, as gsplat).
-    const double tx = z * std::min(cam.lim_xp, std::max(-cam.lim_xn, x * rz));
-    const double ty = z * std::min(cam.lim_yp, std::max(-cam.lim_yn, y * rz));
     if (!g.clamp_x) {
-      vmc[0] += -cam.fx * rz2 * vJ[2];
+      vmc[0] += -cam.fx * rz2 * vj02;
+      vmc[2] += 2.0 * cam.fx * g.tx * rz3 * vj02;
     } else {
-      vmc[2] += -cam.fx * rz3 * vJ[2] * tx;
+      vmc[2] += cam.fx * g.tx * rz3 * vj02;
     }
     if (!g.clamp_y) {
-      vmc[1] += -cam.fy * rz2 * vJ[5];
+      vmc[1] += -cam.fy * rz2 * vj12;
+      vmc[2] += 2.0 * cam.fy * g.ty * rz3 * vj12;
     } else {
-      vmc[2] += -cam.fy * rz3 * vJ[5] * ty;
+      vmc[2] += cam.fy * g.ty * rz3 * vj12;
     }
-    vmc[2] += -cam.fx * rz2 * vJ[0] - cam.fy * rz2 * vJ[4] + 2.0 * cam.fx * tx * rz3 * vJ[2] +
-              2.0 * cam.fy * ty * rz3 * vJ[5];
+    vmc[2] += -cam.fx * rz2 * vj00 - cam.fy * rz2 * vj11;
     for (int cc = 0; cc < 3; ++cc)
       gm[3 * i + cc] = static_cast<float>(cam.W[cc] * vmc[0] + cam.W[3 + cc] * vmc[1] + cam.W[6 + cc] * vmc[2]);
-    // covc = W cov W^T: v_cov = W^T v_covc W; cov = M M^T: v_M = 2 v_cov M
-    double T1[9], vcov[9];
-    for (int r = 0; r < 3; ++r)
-      for (int cc = 0; cc < 3; ++cc)
-        T1[3 * r + cc] = cam.W[r] * vcovc[cc] + cam.W[3 + r] * vcovc[3 + cc] + cam.W[6 + r] * vcovc[6 + cc];
-    for (int r = 0; r < 3; ++r)
-      for (int cc = 0; cc < 3; ++cc)
-        vcov[3 * r + cc] = T1[3 * r] * cam.W[cc] + T1[3 * r + 1] * cam.W[3 + cc] + T1[3 * r + 2] * cam.W[6 + cc];
-    double vM[9];
-    for (int r = 0; r < 3; ++r)
-      for (int cc = 0; cc < 3; ++cc)
-        vM[3 * r + cc] =
-            (vcov[3 * r] + vcov[r]) * g.M[cc] + (vcov[3 * r + 1] + vcov[3 + r]) * g.M[3 + cc] +
-            (vcov[3 * r + 2] + vcov[6 + r]) * g.M[6 + cc];
-    for (int cc = 0; cc < 3; ++cc)
-      gs[3 * i + cc] = static_cast<float>(vM[cc] * g.R[cc] + vM[3 + cc] * g.R[3 + cc] + vM[6 + cc] * g.R[6 + cc]);
     if (!has_q) continue;
+    // v_WR rows: j00 vT0, j11 vT1, j02 vT0 + j12 vT1; WR = W R: v_R = W^T v_WR
+    double vWR[9];
+    for (int cc = 0; cc < 3; ++cc) {
+      vWR[cc] = g.j00 * vT[cc];
+      vWR[3 + cc] = g.j11 * vT[3 + cc];
+      vWR[6 + cc] = g.j02 * vT[cc] + g.j12 * vT[3 + cc];
+    }
     double vR[9];
     for (int r = 0; r < 3; ++r)
-      for (int cc = 0; cc < 3; ++cc) vR[3 * r + cc] = vM[3 * r + cc] * g.s[cc];
+      for (int cc = 0; cc < 3; ++cc)
+        vR[3 * r + cc] = cam.W[r] * vWR[cc] + cam.W[3 + r] * vWR[3 + cc] + cam.W[6 + r] * vWR[6 + cc];
     const double w = g.qn[0], qx = g.qn[1], qy = g.qn[2], qz = g.qn[3];
     double vq[4];
     vq[0] = 2 * (-qz * vR[1] + qy * vR[2] + qz * vR[3] - qx * vR[5] - qy * vR[6] + qx * vR[7]);
