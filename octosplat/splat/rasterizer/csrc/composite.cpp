@@ -246,6 +246,17 @@ void backward_band(const Splat* sp, const float* ch, int64_t nc, const int32_t* 
   }
 }
 
+// Bands in decreasing number of Gaussians, so that dynamic scheduling hands out the longest
+// first and the threads finish together (the image does not depend on the order).
+std::vector<int32_t> bands_longest_first(const int32_t* band_start, int64_t nb) {
+  std::vector<int32_t> order(nb);
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [band_start](int32_t x, int32_t y) {
+    return band_start[x + 1] - band_start[x] > band_start[y + 1] - band_start[y];
+  });
+  return order;
+}
+
 // Buffers kept per thread between calls (grow only), so that repeated renders do not pay for
 // page faults and zero-filling of the packed arrays.
 struct Scratch {
@@ -325,11 +336,13 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   float* pt = final_T.data_ptr<float>();
   int32_t* pl = last_rank.data_ptr<int32_t>();
 
+  const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
 #pragma omp parallel
   {
     BandState st;
 #pragma omp for schedule(dynamic, 1)
-    for (int64_t band = 0; band < nb; ++band) {
+    for (int64_t bi = 0; bi < nb; ++bi) {
+      const int64_t band = band_order[bi];
       forward_band(sp, ch, nc, pbs, pbi, band, W, H, BH, k, st);
       const int32_t by0 = static_cast<int32_t>(band * BH);
       const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
@@ -381,11 +394,13 @@ std::vector<at::Tensor> composite_backward(
   const float* gvd = v_depth.data_ptr<float>();
   const float* gva = v_alpha.data_ptr<float>();
 
+  const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
 #pragma omp parallel
   {
     BandState st;
 #pragma omp for schedule(dynamic, 1)
-    for (int64_t band = 0; band < nb; ++band) {
+    for (int64_t bi = 0; bi < nb; ++bi) {
+      const int64_t band = band_order[bi];
       const int32_t by0 = static_cast<int32_t>(band * BH);
       const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
       const int64_t Wp = W + kLanes, npix = rows * Wp;
