@@ -173,10 +173,15 @@ def main(argv: list[str] | None = None) -> int:
             env["OMP_NUM_THREADS"] = str(args.threads)
         forward = [f"--{k}={getattr(args, k)}" for k in FORWARDED] + (["--verbose"] if args.verbose else [])
         cmd = [sys.executable, __file__, "--worker", name, *forward]
-        out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True)
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True)
         sys.stderr.write(out.stderr)
+        if out.returncode != 0:
+            print(f"{name:<16} FAILED (exit {out.returncode}); see the error above", flush=True)
+            continue
         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(_summary(results[-1]), flush=True)
+    if not results:
+        return 1
     if len(results) > 1 and results[0]["config"] == "vanilla":
         base = results[0]
         for r in results[1:]:
