@@ -233,3 +233,17 @@ def test_isotropic_scales_may_be_given_as_one_column():
 def test_available_backends_lists_reference_last():
     names = available_backends()
     assert names[-1] == "reference" and len(set(names)) == len(names)
+
+
+def test_auto_falls_back_to_the_reference_with_one_warning(monkeypatch, caplog):
+    import octosplat.splat.rasterizer as rast
+
+    monkeypatch.setattr(rast.cpu, "kernel_available", lambda: False)
+    monkeypatch.setattr(rast, "_WARNED", set())
+    sc = random_scene(10, 3, 12, 10, seed=6)
+    with caplog.at_level("WARNING", logger="octosplat.splat.rasterizer"):
+        outs = [rasterize(**sc) for _ in range(3)]
+    assert all(o.meta["backend"] == "reference" for o in outs)
+    assert sum("reference" in r.getMessage() for r in caplog.records) == 1
+    with pytest.raises(RuntimeError, match="could not be built"):
+        rasterize(**sc, backend="cpu")
