@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +133,7 @@ def preview(
 def _set_option(options: dict, assignment: str) -> None:
     key, sep, value = assignment.partition("=")
     if not sep or not key:
-        raise argparse.ArgumentTypeError(f"--set expects key=value, got {assignment!r}")
+        raise ValueError(f"--set expects key=value, got {assignment!r}")
     node = options
     parts = key.split(".")
     for p in parts[:-1]:
@@ -140,52 +141,54 @@ def _set_option(options: dict, assignment: str) -> None:
     node[parts[-1]] = yaml.safe_load(value)
 
 
-def _resolve(config: str, sets: list[str]) -> tuple[dict, dict | None, dict]:
-    """(scene options with ``type``, segmenter options or None, camera options) from a pipeline
-    YAML file or a scene name."""
-    path = Path(config)
-    camera: dict = {}
-    segmenter = None
-    if path.suffix in (".yaml", ".yml") or path.is_file():
-        data = yaml.safe_load(path.read_text()) or {}
-        scene = dict(data.get("scene") or {})
-        if "type" not in scene:
-            raise ValueError(f"{path}: no scene.type in the pipeline config")
-        segmenter = data.get("segmenter")
-        camera = dict(data.get("camera") or {})
-    else:
-        scene = {"type": config}
-    for s in sets or []:
-        _set_option(scene, s)
-    return scene, segmenter, camera
+def _from_pipeline(path: str, sets: list[str], registry: Any) -> tuple[Any, CameraIntrinsics, Any]:
+    """Scene, camera and segmenter config of a pipeline YAML (``extends`` chain and ``--set``
+    overrides resolved by the config loader)."""
+    from octosplat.config import load_config
+
+    cfg = load_config(path, sets)
+    context = BuildContext(
+        pipeline=cfg, intrinsics=cfg.camera.intrinsics(), seed=cfg.mission.seed, registry=registry
+    )
+    scene = registry.build("scene", cfg.scene, context)
+    return scene, cfg.camera.intrinsics(), cfg.segmenter
+
+
+def _from_name(name: str, sets: list[str], registry: Any) -> tuple[Any, CameraIntrinsics, Any]:
+    """A scene by registry name with ``key=value`` scene options, the default camera."""
+    from octosplat.sim.scenes import default_intrinsics
+
+    options: dict = {"type": name}
+    for s in sets:
+        _set_option(options, s)
+    cls = registry.get("scene", name)
+    return cls(cls.Config(**options)), default_intrinsics(), None
 
 
 def run_preview(args: argparse.Namespace) -> int:
     """The ``octosplat sim preview`` command."""
+    from pydantic import ValidationError as PydanticError
+
     from octosplat.core.errors import OctoSplatError
     from octosplat.plugins import get_registry
-    from octosplat.sim.scenes import default_intrinsics
 
+    registry = get_registry()
     try:
-        scene_opts, seg_opts, camera = _resolve(args.config, args.set)
-        registry = get_registry()
-        cls = registry.get("scene", scene_opts["type"])
-        scene = cls(cls.Config(**scene_opts))
-        width = args.width or int(camera.get("width", 640))
-        height = args.height or int(camera.get("height", 480))
-        intrinsics = default_intrinsics(width, height)
+        is_file = Path(args.config).suffix in (".yaml", ".yml") or Path(args.config).is_file()
+        build = _from_pipeline if is_file else _from_name
+        scene, intrinsics, seg_cfg = build(args.config, args.set, registry)
+        if args.width or args.height:
+            intrinsics = intrinsics.scaled(args.width or intrinsics.width, args.height or intrinsics.height)
         segmenter = None
-        name = args.segmenter or (seg_opts or {}).get("type")
-        if name and name != "none":
-            seg_cls = registry.get("segmenter", name)
-            opts = dict(seg_opts or {}) if (seg_opts or {}).get("type") == name else {"type": name}
-            segmenter = seg_cls(
-                seg_cls.Config(**opts), BuildContext(intrinsics=intrinsics, shared={"scene": scene})
-            )
+        if args.segmenter not in (None, "none"):
+            cls = registry.get("segmenter", args.segmenter)
+            seg_cfg = cls.Config()
+        if seg_cfg is not None and args.segmenter != "none":
+            context = BuildContext(intrinsics=intrinsics, shared={"scene": scene}, registry=registry)
+            segmenter = registry.build("segmenter", seg_cfg, context)
         files = preview(scene, intrinsics, args.out, args.poses, segmenter)
-    except (OctoSplatError, ValueError, OSError) as e:
-        log.error("sim preview: %s", e)
-        print(f"error: {e}")  # noqa: T201 - command output
+    except (OctoSplatError, PydanticError, ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)  # noqa: T201 - command output
         return 2
     print(f"wrote {len(files)} images to {args.out}")  # noqa: T201 - command output
     return 0
@@ -197,20 +200,22 @@ def add_commands(subparsers: Any) -> None:
     sub = sim.add_subparsers(dest="sim_command", required=True)
     p = sub.add_parser("preview", help="write PNGs of RGB, depth, semantics and confidence of a scene")
     p.add_argument(
-        "config", help="a pipeline YAML with a scene: section, or a scene name (greenhouse, lab, ...)"
+        "config", help="a pipeline YAML (its scene, camera, segmenter) or a scene name (greenhouse, lab)"
     )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--poses", type=int, default=6, help="number of views (default 6)")
-    p.add_argument("--width", type=int, default=None, help="image width (default 640)")
-    p.add_argument("--height", type=int, default=None, help="image height (default 480)")
+    p.add_argument("--width", type=int, default=None, help="image width (default: the config's camera, 640)")
     p.add_argument(
-        "--segmenter", default=None, help="segmenter for semantics/confidence ('none': ground truth)"
+        "--height", type=int, default=None, help="image height (default: the config's camera, 480)"
+    )
+    p.add_argument(
+        "--segmenter", default=None, help="segmenter to show (default: the config's; none: the truth)"
     )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="scene option, e.g. row=5 or depth_noise.enabled=false (repeatable)",
+        help="override: a pipeline key for a YAML (scene.row=5), a scene option for a scene name (row=5)",
     )
     p.set_defaults(func=run_preview)

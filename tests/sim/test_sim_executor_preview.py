@@ -78,3 +78,21 @@ def test_preview_command(tmp_path) -> None:
     assert code == 0 and (out / "00_sheet.png").is_file()
     bad = main(["sim", "preview", "greenhouse", "--out", str(out), "--set", "row=9"])
     assert bad == 2
+
+
+def test_preview_command_reads_a_pipeline_yaml(tmp_path) -> None:
+    from octosplat.cli import main
+
+    cfg = tmp_path / "p.yaml"
+    cfg.write_text(
+        "scene: {type: greenhouse, row: 6, neighbour_rows: false}\ncamera: {width: 96, height: 72}\n"
+        "segmenter: {type: noisy_oracle, p_correct: 0.5}\n"
+    )
+    out = tmp_path / "pv"
+    assert (
+        main(["sim", "preview", str(cfg), "--out", str(out), "--poses", "2", "--set", "scene.replica=3"]) == 0
+    )
+    conf = np.asarray(Image.open(out / "01_confidence.png"))
+    assert conf.shape == (72, 96, 3)
+    # the noisy oracle of the config drew its confidences: P = 0.5 right, 0.25 wrong
+    assert set(np.unique(conf[..., 0])) <= {int(0.5 * 255), int(0.25 * 255)}
