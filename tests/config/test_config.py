@@ -145,3 +145,11 @@ def test_cli_config_show_validate_schema(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr and "did you mean 'graph'" in r.stderr
     r = _cli("config", "schema")
     assert r.returncode == 0 and json.loads(r.stdout)["title"]
+
+
+def test_committed_schema_file_is_current():
+    """configs/*.yaml point editors at octosplat.schema.json; it must match the installed plugins."""
+    committed = json.loads((ROOT / "octosplat.schema.json").read_text())
+    assert committed == json.loads(json.dumps(pipeline_schema())), (
+        "regenerate it: octosplat config schema --out octosplat.schema.json"
+    )
