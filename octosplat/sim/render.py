@@ -149,7 +149,9 @@ class Renderer:
             klass=m.instance_class[ti].astype(np.int64),
             sun=self._sun.astype(np.float32),
         )
-        self._tables_torch = tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in self.tables.as_tuple())
+        self._tables_torch = tuple(torch.from_numpy(a) for a in self.tables.packed()) + (
+            torch.from_numpy(self.tables.sun),
+        )
         self._sky_torch = (
             torch.tensor(L.sky_zenith, dtype=torch.float32),
             torch.tensor(L.sky_horizon, dtype=torch.float32),
@@ -265,22 +267,24 @@ class ShadingTables:
     klass: np.ndarray
     sun: np.ndarray
 
-    def as_tuple(self) -> tuple[np.ndarray, ...]:
-        """The arrays in the kernel's argument order."""
-        return (
+    def packed(self) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's layout: vertex table [V, 12] float32 (sky-lit colour, sun-lit colour,
+        normal, sun visibility, 2 unused) and triangle table [T, 8] int32 (vertices, instance,
+        class | smooth << 8, float bits of translucency, gloss, grain)."""
+        V, T = len(self.ambient), len(self.triangles)
+        vt = np.zeros((V, 12), np.float32)
+        vt[:, 0:3], vt[:, 3:6], vt[:, 6:9], vt[:, 9] = (
             self.ambient,
             self.direct,
-            self.sun_vis,
             self.vertex_normals,
-            self.transl,
-            self.gloss,
-            self.smooth,
-            self.grain,
-            self.triangles,
-            self.instance,
-            self.klass,
-            self.sun,
+            self.sun_vis,
         )
+        tt = np.zeros((T, 8), np.int32)
+        tt[:, 0:3], tt[:, 3] = self.triangles, self.instance
+        tt[:, 4] = self.klass.astype(np.int32) | (self.smooth.astype(np.int32) << 8)
+        for col, a in ((5, self.transl), (6, self.gloss), (7, self.grain)):
+            tt[:, col] = np.ascontiguousarray(a, np.float32).view(np.int32)
+        return vt, tt
 
 
 def make_rays_reference(dirs_cam: np.ndarray, R: np.ndarray, origin: np.ndarray) -> np.ndarray:

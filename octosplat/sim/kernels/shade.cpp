@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 
 namespace {
 
@@ -53,20 +54,31 @@ torch::Tensor make_rays(torch::Tensor dirs_cam, torch::Tensor R, torch::Tensor o
   return rays;
 }
 
+// x^40 by repeated squaring (std::pow is several times slower and this runs per glossy pixel).
+inline float pow40(float x) {
+  const float x2 = x * x, x4 = x2 * x2, x8 = x4 * x4, x16 = x8 * x8, x32 = x16 * x16;
+  return x32 * x8;
+}
+
+inline float as_float(int32_t bits) {
+  float f;
+  std::memcpy(&f, &bits, sizeof f);
+  return f;
+}
+
 // Shade every pixel. Inputs per pixel: t_hit [P], prim [P] int32 (-1 = miss), normals [P, 3]
 // (Open3D face normals), uvs [P, 2] (barycentric u, v of vertices 1 and 2), rays [P, 6].
-// Per vertex: ambient [V, 3], direct [V, 3] (baked sky- and sun-lit colour), sun_vis [V],
-// vertex_normals [V, 3]. Per triangle: transl [T], gloss [T], smooth [T] uint8, grain [T],
-// triangles [T, 3] int32, instance [T] int32, klass [T] int64. Light: sun [3], sun_intensity,
-// sky_zenith [3], sky_horizon [3].
+// vertex_table [V, 12] float32 per vertex: sky-lit colour (3), sun-lit colour (3), unit normal
+// (3), sun visibility, 2 unused. tri_table [T, 8] int32 per triangle: vertices (3), instance,
+// class | smooth << 8, and the float bits of translucency, gloss and grain amplitude. Light: sun
+// [3], sun_intensity, sky_zenith [3], sky_horizon [3]. One cache line per vertex and at most one
+// per triangle keeps the gathers cheap.
 // Returns rgb [P, 3] uint8, depth [P] float32 (0 = miss), instances [P] int64 (-1), labels [P] int64.
 std::vector<torch::Tensor> shade(torch::Tensor t_hit, torch::Tensor prim, torch::Tensor normals, torch::Tensor uvs,
-                                 torch::Tensor rays, torch::Tensor ambient, torch::Tensor direct,
-                                 torch::Tensor sun_vis, torch::Tensor vertex_normals, torch::Tensor transl,
-                                 torch::Tensor gloss, torch::Tensor smooth, torch::Tensor grain,
-                                 torch::Tensor triangles, torch::Tensor instance, torch::Tensor klass,
+                                 torch::Tensor rays, torch::Tensor vertex_table, torch::Tensor tri_table,
                                  torch::Tensor sun, double sun_intensity, torch::Tensor sky_zenith,
                                  torch::Tensor sky_horizon) {
+  TORCH_CHECK(vertex_table.size(1) == 12 && tri_table.size(1) == 8, "shade: packed tables [V, 12] and [T, 8]");
   const int64_t P = t_hit.size(0);
   auto rgb = torch::empty({P, 3}, torch::kUInt8);
   auto depth = torch::empty({P}, torch::kFloat32);
@@ -77,17 +89,8 @@ std::vector<torch::Tensor> shade(torch::Tensor t_hit, torch::Tensor prim, torch:
   const float* nn = normals.data_ptr<float>();
   const float* uv = uvs.data_ptr<float>();
   const float* ry = rays.data_ptr<float>();
-  const float* amb = ambient.data_ptr<float>();
-  const float* dir = direct.data_ptr<float>();
-  const float* sv = sun_vis.data_ptr<float>();
-  const float* vn = vertex_normals.data_ptr<float>();
-  const float* tr = transl.data_ptr<float>();
-  const float* gl = gloss.data_ptr<float>();
-  const uint8_t* sm = smooth.data_ptr<uint8_t>();
-  const float* gr = grain.data_ptr<float>();
-  const int32_t* tri = triangles.data_ptr<int32_t>();
-  const int32_t* ti = instance.data_ptr<int32_t>();
-  const int64_t* tk = klass.data_ptr<int64_t>();
+  const float* vt = vertex_table.data_ptr<float>();
+  const int32_t* tt = tri_table.data_ptr<int32_t>();
   const float* L = sun.data_ptr<float>();
   const float* zen = sky_zenith.data_ptr<float>();
   const float* hor = sky_horizon.data_ptr<float>();
@@ -109,18 +112,22 @@ std::vector<torch::Tensor> shade(torch::Tensor t_hit, torch::Tensor prim, torch:
       o_i[i] = -1;
       o_l[i] = 0;
     } else {
+      const int32_t* t = tt + 8 * static_cast<int64_t>(p);
+      const float* va = vt + 12 * static_cast<int64_t>(t[0]);
+      const float* vb = vt + 12 * static_cast<int64_t>(t[1]);
+      const float* ve = vt + 12 * static_cast<int64_t>(t[2]);
+      const float transl = as_float(t[5]), gloss = as_float(t[6]), grain = as_float(t[7]);
       const float u = uv[2 * i], v = uv[2 * i + 1], w = 1.f - u - v;
-      const int32_t a = tri[3 * p], b = tri[3 * p + 1], e = tri[3 * p + 2];
       float n0 = nn[3 * i], n1 = nn[3 * i + 1], n2 = nn[3 * i + 2];
       if (n0 * q[3] + n1 * q[4] + n2 * q[5] > 0.f) {  // two-sided: the side the camera sees
         n0 = -n0;
         n1 = -n1;
         n2 = -n2;
       }
-      if (sm[p]) {  // interpolated vertex normals (closed fruit surfaces)
-        const float s0 = w * vn[3 * a] + u * vn[3 * b] + v * vn[3 * e];
-        const float s1 = w * vn[3 * a + 1] + u * vn[3 * b + 1] + v * vn[3 * e + 1];
-        const float s2 = w * vn[3 * a + 2] + u * vn[3 * b + 2] + v * vn[3 * e + 2];
+      if (t[4] >> 8) {  // smooth: interpolated vertex normals (closed fruit surfaces)
+        const float s0 = w * va[6] + u * vb[6] + v * ve[6];
+        const float s1 = w * va[7] + u * vb[7] + v * ve[7];
+        const float s2 = w * va[8] + u * vb[8] + v * ve[8];
         const float l = std::sqrt(s0 * s0 + s1 * s1 + s2 * s2);
         if (l > 1e-12f) {
           n0 = s0 / l;
@@ -129,31 +136,31 @@ std::vector<torch::Tensor> shade(torch::Tensor t_hit, torch::Tensor prim, torch:
         }
       }
       const float ndotl = n0 * L[0] + n1 * L[1] + n2 * L[2];
-      const float light = (ndotl > 0.f ? ndotl : 0.f) + tr[p] * (ndotl < 0.f ? -ndotl : 0.f);
+      const float light = (ndotl > 0.f ? ndotl : 0.f) + transl * (ndotl < 0.f ? -ndotl : 0.f);
       float f = 1.f;
-      if (gr[p] > 0.f) {
-        const double t = th[i];
-        f = grain_factor(q[0] + t * q[3], q[1] + t * q[4], q[2] + t * q[5], gr[p]);
+      if (grain > 0.f) {
+        const double th_i = th[i];
+        f = grain_factor(q[0] + th_i * q[3], q[1] + th_i * q[4], q[2] + th_i * q[5], grain);
       }
       for (int k = 0; k < 3; ++k) {
-        const float ak = w * amb[3 * a + k] + u * amb[3 * b + k] + v * amb[3 * e + k];
-        const float dk = w * dir[3 * a + k] + u * dir[3 * b + k] + v * dir[3 * e + k];
+        const float ak = w * va[k] + u * vb[k] + v * ve[k];
+        const float dk = w * va[3 + k] + u * vb[3 + k] + v * ve[3 + k];
         c[k] = (ak + dk * light) * f;
       }
-      if (gl[p] > 0.f) {  // Blinn-Phong highlight where the sun reaches
+      if (gloss > 0.f) {  // Blinn-Phong highlight where the sun reaches
         const float len = std::sqrt(q[3] * q[3] + q[4] * q[4] + q[5] * q[5]);
         const float h0 = L[0] - q[3] / len, h1 = L[1] - q[4] / len, h2 = L[2] - q[5] / len;
         const float hl = std::sqrt(h0 * h0 + h1 * h1 + h2 * h2);
         const float nh = hl > 1e-12f ? (n0 * h0 + n1 * h1 + n2 * h2) / hl : 0.f;
         if (nh > 0.f) {
-          const float vis = w * sv[a] + u * sv[b] + v * sv[e];
-          const float spec = gl[p] * vis * std::pow(nh, 40.f) * sun_i;
+          const float vis = w * va[9] + u * vb[9] + v * ve[9];
+          const float spec = gloss * vis * pow40(nh) * sun_i;
           for (int k = 0; k < 3; ++k) c[k] += spec;
         }
       }
       o_d[i] = th[i];
-      o_i[i] = ti[p];
-      o_l[i] = tk[p];
+      o_i[i] = t[3];
+      o_l[i] = t[4] & 0xff;
     }
     for (int k = 0; k < 3; ++k) {
       const float x = c[k] * 255.f + 0.5f;
