@@ -16,15 +16,18 @@ from octosplat.core.types import Frame, SemanticClass
 
 def rgb_to_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Hue [H, W] in degrees [0, 360), saturation and value [H, W] in [0, 1] of uint8 ``rgb``."""
-    c = rgb.astype(np.float32) / 255.0
-    r, g, b = c[..., 0], c[..., 1], c[..., 2]
-    v = c.max(axis=2)
-    span = v - c.min(axis=2)
-    s = np.where(v > 0, span / np.maximum(v, 1e-6), 0.0)
-    safe = np.maximum(span, 1e-6)
-    h = np.where(v == r, (g - b) / safe % 6.0, np.where(v == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0))
-    h = np.where(span > 0, h * 60.0, 0.0)
-    return h.astype(np.float32), s.astype(np.float32), v.astype(np.float32)
+    scale = np.float32(1.0 / 255.0)
+    r, g, b = (rgb[..., k].astype(np.float32) * scale for k in range(3))
+    v = np.maximum(np.maximum(r, g), b)
+    span = v - np.minimum(np.minimum(r, g), b)
+    inv = np.divide(np.float32(1.0), span, out=np.zeros_like(span), where=span > 0)
+    s = np.divide(span, v, out=np.zeros_like(span), where=v > 0)
+    # sector formula: red max -> (g - b) / span, green max -> 2 + (b - r) / span, blue max -> 4 + ...
+    h = np.where(v == r, (g - b) * inv, np.where(v == g, 2.0 + (b - r) * inv, 4.0 + (r - g) * inv))
+    h = np.float32(60.0) * h
+    h[h < 0] += np.float32(360.0)
+    h[span <= 0] = 0.0
+    return h.astype(np.float32, copy=False), s, v
 
 
 def _hue_margin(h: np.ndarray, lo: float, hi: float) -> np.ndarray:

@@ -7,7 +7,9 @@ in: the weights live in one ``.npz`` file (arrays plus a JSON header, read with
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -43,6 +45,20 @@ FEATURES = (
 )
 """Per-pixel features, in order: colour, hue on the saturation circle, excess green/red
 (2g - r - b, 1.4r - g), 5x5 and 15x15 box means of the colour, 5x5 grey-level std."""
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads (None: leave as is), then restore."""
+    if n is None:
+        yield
+        return
+    prev = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(prev)
 
 
 def pixel_features(rgb: np.ndarray) -> np.ndarray:
@@ -151,6 +167,9 @@ class PixelClassifierSegmenter(Segmenter):
             ..., description="The .npz written by 'octosplat segmenter train --out PATH'."
         )
         batch: int = Field(131072, gt=0, description="Pixels per forward pass.")
+        threads: int | None = Field(
+            1, ge=1, description="Torch threads for the forward pass (null: torch's; one avoids contention)."
+        )
 
     def __init__(self, config: Config, context: BuildContext | None = None) -> None:
         super().__init__(config, context)
@@ -165,7 +184,8 @@ class PixelClassifierSegmenter(Segmenter):
         x = torch.from_numpy(pixel_features(frame.rgb).reshape(H * W, -1))
         labels = torch.empty(H * W, dtype=torch.int64)
         conf = torch.empty(H * W, dtype=torch.float32)
-        for i in range(0, H * W, self.config.batch):
-            p = torch.softmax(self.model(x[i : i + self.config.batch]), dim=1)
-            conf[i : i + self.config.batch], labels[i : i + self.config.batch] = p.max(dim=1)
+        with torch_threads(self.config.threads):
+            for i in range(0, H * W, self.config.batch):
+                p = torch.softmax(self.model(x[i : i + self.config.batch]), dim=1)
+                conf[i : i + self.config.batch], labels[i : i + self.config.batch] = p.max(dim=1)
         return Segmentation(labels.numpy().reshape(H, W), conf.numpy().reshape(H, W))

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame
-from octosplat_segmenters.pixel_classifier import PixelMLP, pixel_features, save_model
+from octosplat_segmenters.pixel_classifier import PixelMLP, pixel_features, save_model, torch_threads
 
 log = logging.getLogger(__name__)
 
@@ -79,7 +79,17 @@ def train_classifier(
     lr: float = 3e-3,
     seed: int = 0,
 ) -> tuple[PixelMLP, dict[str, float]]:
-    """Fit a :class:`PixelMLP` by Adam on cross-entropy; returns the model and final statistics."""
+    """Fit a :class:`PixelMLP` by Adam on cross-entropy; returns the model and final statistics.
+
+    Runs on one torch thread: for a network this small, more threads only wait on each other.
+    """
+    with torch_threads(1):
+        return _train(x, y, hidden, steps, batch, lr, seed)
+
+
+def _train(
+    x: np.ndarray, y: np.ndarray, hidden: int, steps: int, batch: int, lr: float, seed: int
+) -> tuple[PixelMLP, dict[str, float]]:
     torch.manual_seed(seed)
     model = PixelMLP(num_features=x.shape[1], hidden=hidden)
     xt, yt = torch.from_numpy(x), torch.from_numpy(y)

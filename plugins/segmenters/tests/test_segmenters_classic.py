@@ -59,6 +59,16 @@ def test_oracles_need_simulated_frames() -> None:
             seg.segment(f)
 
 
+def test_hsv_conversion_matches_colorsys() -> None:
+    import colorsys
+
+    rgb = np.random.default_rng(0).integers(0, 256, (30, 40, 3)).astype(np.uint8)
+    h, s, v = rgb_to_hsv(rgb)
+    ref = np.array([colorsys.rgb_to_hsv(*(px / 255.0)) for px in rgb.reshape(-1, 3)])
+    assert np.allclose(h.ravel(), ref[:, 0] * 360.0, atol=1e-3)
+    assert np.allclose(s.ravel(), ref[:, 1], atol=1e-6) and np.allclose(v.ravel(), ref[:, 2], atol=1e-6)
+
+
 def test_hsv_conversion() -> None:
     rgb = np.array([[[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 0], [128, 128, 128]]], np.uint8)
     h, s, v = rgb_to_hsv(rgb)
