@@ -172,21 +172,21 @@ def _ssim_kernel() -> Any:
 
 
 class _FusedSSIM(torch.autograd.Function):
-    """SSIM map of [C, H, W] float32 CPU images with the compiled forward and analytic backward
-    (gradient with respect to the prediction only)."""
+    """SSIM map of masked [H, W, C] float32 CPU images with the compiled forward and analytic
+    backward (gradient with respect to the prediction only)."""
 
     @staticmethod
-    def forward(ctx: Any, x: Tensor, y: Tensor, window: Tensor) -> Tensor:
+    def forward(ctx: Any, x: Tensor, y: Tensor, mask: Tensor, window: Tensor) -> Tensor:
         kernel = _ssim_kernel()
-        ssim, moments = kernel.ssim_forward(x, y, window, SSIM_C1, SSIM_C2)
-        ctx.save_for_backward(x, y, moments, window)
+        ssim, moments = kernel.ssim_forward(x, y, mask, window, SSIM_C1, SSIM_C2)
+        ctx.save_for_backward(x, y, mask, moments, window)
         return ssim
 
     @staticmethod
-    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None]:
-        x, y, moments, window = ctx.saved_tensors
-        dx = _ssim_kernel().ssim_backward(grad.contiguous(), x, y, moments, window, SSIM_C1, SSIM_C2)
-        return dx, None, None
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None, None]:
+        x, y, mask, moments, window = ctx.saved_tensors
+        dx = _ssim_kernel().ssim_backward(grad.contiguous(), x, y, mask, moments, window, SSIM_C1, SSIM_C2)
+        return dx, None, None, None
 
 
 def _use_kernel(pred: Tensor, target: Tensor, backend: str) -> bool:
@@ -206,31 +206,20 @@ def _use_kernel(pred: Tensor, target: Tensor, backend: str) -> bool:
     return True
 
 
-def ssim_map(
-    pred: Tensor,
-    target: Tensor,
-    window_size: int = SSIM_WINDOW,
-    sigma: float = SSIM_SIGMA,
-    backend: str = "auto",
-) -> Tensor:
-    """Per-pixel SSIM [H, W, C] of two images [H, W, C] (or [H, W] -> [H, W, 1]).
-
-    Args:
-        pred: the prediction (gradients flow into it).
-        target: the reference image.
-        window_size: Gaussian window length (odd).
-        sigma: Gaussian window standard deviation, pixels.
-        backend: ``"auto"`` (the compiled CPU kernel for float32 CPU images whose target needs no
-            gradient, else PyTorch), ``"cpu"`` (the kernel, or an error) or ``"reference"``
-            (PyTorch autograd; the specification the kernel is tested against).
-    """
+def _masked_ssim_map(pred: Tensor, target: Tensor, mask: Tensor | None, backend: str) -> Tensor:
+    """SSIM map [H, W, C] of ``pred * mask`` against ``target * mask`` (no mask: the images)."""
     pred, target = _check_pair(pred, target)
-    c = pred.shape[-1]
-    window = _window_1d(window_size, sigma, pred.dtype, str(pred.device))
-    x = pred.permute(2, 0, 1)
-    y = target.permute(2, 0, 1)
+    if mask is not None and (mask.shape != pred.shape[:2] or mask.dtype != torch.bool):
+        raise ValidationError("mask", f"{mask.dtype} {tuple(mask.shape)}", f"bool {tuple(pred.shape[:2])}")
+    window = _window_1d(SSIM_WINDOW, SSIM_SIGMA, pred.dtype, str(pred.device))
     if _use_kernel(pred, target, backend):
-        return _FusedSSIM.apply(x.contiguous(), y.contiguous(), window).permute(1, 2, 0)
+        m = pred.new_zeros(0) if mask is None else mask.to(pred.dtype).contiguous()
+        return _FusedSSIM.apply(pred.contiguous(), target.contiguous(), m, window)
+    if mask is not None:
+        m = mask.unsqueeze(-1).to(pred.dtype)
+        pred, target = pred * m, target * m
+    c = pred.shape[-1]
+    x, y = pred.permute(2, 0, 1), target.permute(2, 0, 1)
     stats = _blur(torch.cat([x, y, x * x, y * y, x * y]), window)
     mu_x, mu_y, xx, yy, xy = stats.split(c)
     mu_xx, mu_yy, mu_xy = mu_x * mu_x, mu_y * mu_y, mu_x * mu_y
@@ -240,25 +229,34 @@ def ssim_map(
     return (num / den).permute(1, 2, 0)
 
 
-def ssim(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+def ssim_map(pred: Tensor, target: Tensor, backend: str = "auto") -> Tensor:
+    """Per-pixel SSIM [H, W, C] of two images [H, W, C] (or [H, W] -> [H, W, 1]).
+
+    Args:
+        pred: the prediction (gradients flow into it).
+        target: the reference image.
+        backend: ``"auto"`` (the compiled CPU kernel for float32 CPU images whose target needs no
+            gradient, else PyTorch), ``"cpu"`` (the kernel, or an error) or ``"reference"``
+            (PyTorch autograd; the specification the kernel is tested against).
+    """
+    return _masked_ssim_map(pred, target, None, backend)
+
+
+def ssim(pred: Tensor, target: Tensor, mask: Tensor | None = None, backend: str = "auto") -> Tensor:
     """Mean SSIM of two images [H, W, C]; with ``mask`` [H, W] both images are masked first and
     the SSIM map is averaged over the masked pixels."""
-    pred, target = _check_pair(pred, target)
-    if mask is not None:
-        m = mask.unsqueeze(-1).to(pred.dtype)
-        pred, target = pred * m, target * m
-    return _reduce(ssim_map(pred, target).mean(-1), mask, None)
+    return _reduce(_masked_ssim_map(pred, target, mask, backend).mean(-1), mask, None)
 
 
 def dssim(
-    pred: Tensor, target: Tensor, mask: Tensor | None = None, pixel_weight: Tensor | None = None
+    pred: Tensor,
+    target: Tensor,
+    mask: Tensor | None = None,
+    pixel_weight: Tensor | None = None,
+    backend: str = "auto",
 ) -> Tensor:
     """Structural dissimilarity ``1 - SSIM``, masked and weighted like :func:`l1`."""
-    pred, target = _check_pair(pred, target)
-    if mask is not None:
-        m = mask.unsqueeze(-1).to(pred.dtype)
-        pred, target = pred * m, target * m
-    return _reduce(1.0 - ssim_map(pred, target).mean(-1), mask, pixel_weight)
+    return _reduce(1.0 - _masked_ssim_map(pred, target, mask, backend).mean(-1), mask, pixel_weight)
 
 
 def photometric(

@@ -54,6 +54,22 @@ def test_compiled_ssim_matches_the_reference_in_values_and_gradients(shape) -> N
     assert torch.allclose(g_fast, g_slow, rtol=1e-4, atol=1e-5 * float(g_slow.abs().max()))
 
 
+@pytest.mark.parametrize("shape", [(24, 32, 3), (6, 13, 1), (17, 11, 3)])
+def test_compiled_masked_dssim_matches_the_reference(shape) -> None:
+    x, y = _images(*shape, seed=4)
+    x.requires_grad_(True)
+    g = torch.Generator().manual_seed(5)
+    mask = torch.rand(shape[:2], generator=g) > 0.4
+    weight = torch.rand(shape[:2], generator=g)
+    fast = losses.dssim(x, y, mask, weight, backend="cpu")
+    slow = losses.dssim(x, y, mask, weight, backend="reference")
+    assert torch.allclose(fast, slow, atol=1e-6)
+    (g_fast,) = torch.autograd.grad(fast, x)
+    (g_slow,) = torch.autograd.grad(slow, x)
+    assert torch.allclose(g_fast, g_slow, rtol=1e-4, atol=1e-5 * float(g_slow.abs().max()))
+    assert torch.count_nonzero(g_fast[~mask]) == 0
+
+
 def test_compiled_ssim_is_chosen_only_where_it_applies() -> None:
     x, y = _images()
     x64, y64 = x.double(), y.double()
