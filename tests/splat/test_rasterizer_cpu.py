@@ -105,7 +105,8 @@ def test_band_height_does_not_change_the_image(band_height, monkeypatch):
 
 
 def test_deterministic_and_independent_of_thread_count():
-    scene = random_scene(300, 4, 48, 36, seed=14, dtype=torch.float32)
+    # large enough for every loop of the kernel to run in parallel
+    scene = plant_row_scene(40000, 160, 120, d=4, seed=14)
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)

@@ -70,7 +70,7 @@ void gather_splats(const int32_t* order, int64_t v, const float* m2, const float
                    const float* op, const float* feat, int64_t d, const int32_t* rad, int64_t W, int64_t H,
                    Splat* sp, float* ch) {
   constexpr int64_t kAhead = 16;  // the reads are scattered (depth order): prefetch ahead
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (v >= kParallelMin)
   for (int64_t s = 0; s < v; ++s) {
 #if defined(__GNUC__)
     if (s + kAhead < v) {
@@ -337,7 +337,7 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   int32_t* pl = last_rank.data_ptr<int32_t>();
 
   const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
-#pragma omp parallel
+#pragma omp parallel if (pbs[nb] >= kParallelMin / 4)
   {
     BandState st;
 #pragma omp for schedule(dynamic, 1)
@@ -395,7 +395,7 @@ std::vector<at::Tensor> composite_backward(
   const float* gva = v_alpha.data_ptr<float>();
 
   const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
-#pragma omp parallel
+#pragma omp parallel if (pbs[nb] >= kParallelMin / 4)
   {
     BandState st;
 #pragma omp for schedule(dynamic, 1)
@@ -445,7 +445,7 @@ std::vector<at::Tensor> composite_backward(
   float* go = v_opac.data_ptr<float>();
   float* gf = v_feat.data_ptr<float>();
   const float* psl = slots.data();
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (v >= kParallelMin)
   for (int64_t s = 0; s < v; ++s) {
 #if defined(__GNUC__)
     if (s + 16 < v) {  // scattered writes (back to index order): prefetch ahead

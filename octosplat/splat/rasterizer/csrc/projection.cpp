@@ -148,7 +148,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
   bool* pinv = invalid.data_ptr<bool>();
   const double thr = k.alpha_threshold;
 
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (n >= kParallelMin)
   for (int64_t i = 0; i < n; ++i) {
     const float* m = pm + 3 * i;
     const float* s = ps + 3 * i;
@@ -208,7 +208,7 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
   float* gs = v_scales.data_ptr<float>();
   float* gq = has_q ? v_quats.data_ptr<float>() : nullptr;
 
-#pragma omp parallel for schedule(static)
+#pragma omp parallel for schedule(static) if (n >= kParallelMin)
   for (int64_t i = 0; i < n; ++i) {
     if (pr[2 * i] <= 0) continue;
     const float* q = has_q ? pq + 4 * i : nullptr;

@@ -21,6 +21,10 @@ struct Constants {
   float fov_margin;
 };
 
+// Loops over Gaussians run in parallel only from this many iterations on: below it a parallel
+// region costs more than it saves, and far more on a machine whose cores are all busy.
+constexpr int64_t kParallelMin = 32768;
+
 // Eight-lane float vectors through the GCC/Clang vector extension: portable SIMD without
 // intrinsics (AVX2/AVX-512 on x86_64, two NEON registers on aarch64, SSE pairs elsewhere).
 constexpr int32_t kLanes = 8;
