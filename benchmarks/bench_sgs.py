@@ -5,7 +5,8 @@ mapped at 320x240; depth noise from the simulator and the paper's object-level s
 noise, P = 0.7) in its own process, so its peak RSS is its own. One viewpoint is
 ``add_frame`` (initialise new Gaussians) + ``optimize(60)``; frame rendering is not timed.
 
-Prints, per configuration: the median / mean / 90th percentile seconds per viewpoint, the
+Prints, per configuration: the median / mean / 90th percentile wall seconds per viewpoint (and
+the median process CPU seconds, which on a shared machine tracks the work better), the
 Gaussians at the end of the row, the peak RSS and the RSS growth during mapping, and the ratio
 of the median to the paper's figure (SGS-SLAM (Ours) 2.37 s/viewpoint on a Jetson AGX Orin GPU at
 400x400; vanilla 4.52 s) and to the 2.4 s target.
@@ -100,13 +101,15 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
     backbone = cls(config, BuildContext(seed=args.seed))
     frames = list(_frames(args))
     rss_before = _rss_mb()
-    seconds, adds, counts = [], [], []
+    seconds, cpu_seconds, adds, counts = [], [], [], []
     for frame in frames:
+        c0 = time.process_time()
         t0 = time.perf_counter()
         added = backbone.add_frame(frame)
         t1 = time.perf_counter()
         backbone.optimize(args.iterations)
         t2 = time.perf_counter()
+        cpu_seconds.append(time.process_time() - c0)
         seconds.append(t2 - t0)
         adds.append(t1 - t0)
         counts.append(backbone.num_gaussians)
@@ -122,6 +125,7 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         "threads": torch.get_num_threads(),
         "viewpoints": len(seconds),
         "seconds": seconds,
+        "cpu_seconds": cpu_seconds,
         "add_seconds": adds,
         "gaussians": counts,
         "stats": dict(vars(backbone.stats)),
@@ -133,9 +137,11 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
 def _summary(r: dict[str, Any]) -> str:
     s = np.asarray(r["seconds"])
     med = float(np.median(s))
+    cpu = float(np.median(r["cpu_seconds"]))
     paper = PAPER_SECONDS["vanilla" if r["config"] == "vanilla" else "ours"]
     return (
-        f"{r['config']:<16} {r['viewpoints']:>3} vp  median {med:6.2f} s  mean {s.mean():6.2f}  "
+        f"{r['config']:<16} {r['viewpoints']:>3} vp  median {med:6.2f} s (cpu {cpu:6.2f} s)  "
+        f"mean {s.mean():6.2f}  "
         f"p90 {np.percentile(s, 90):6.2f}  add {np.median(r['add_seconds']):5.2f}  "
         f"gaussians {r['gaussians'][-1] / 1e6:6.3f} M  peak RSS {r['peak_rss_mb']:7.0f} MB "
         f"(+{r['peak_rss_mb'] - r['rss_before_mb']:5.0f} mapping)  "
