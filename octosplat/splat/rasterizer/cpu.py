@@ -26,15 +26,16 @@ CSRC = Path(__file__).parent / "csrc"
 SOURCES = [CSRC / "projection.cpp", CSRC / "composite.cpp", CSRC / "bindings.cpp"]
 
 #: Rows per band of the compositing kernel (a band is the unit of parallel work); None picks
-#: one from the image height and thread count. The image does not depend on it.
+#: one from the image height. Neither the image nor the gradients depend on the thread count.
 BAND_HEIGHT: int | None = None
 
 
-def band_height(height: int, threads: int) -> int:
-    """Rows per band: about six bands per thread, 8 to 32 rows (taller bands cost less per Gaussian)."""
+def band_height(height: int) -> int:
+    """Rows per band: about sixteen bands per image, 8 to 32 rows (taller bands cost less per
+    Gaussian, more bands balance better)."""
     if BAND_HEIGHT is not None:
         return BAND_HEIGHT
-    return max(8, min(32, height // (6 * max(1, threads))))
+    return max(8, min(32, height // 16))
 
 
 #: The constants in the order the kernel expects them.
@@ -162,7 +163,7 @@ class _Composite(torch.autograd.Function):
         width: int,
         height: int,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        bh = band_height(height, torch.get_num_threads())
+        bh = band_height(height)
         outs = kernel().composite_forward(
             means2d, conics, depths, opacities, features, radii, width, height, bh, KERNEL_CONSTANTS
         )
