@@ -406,7 +406,7 @@ def shade_reference(
 
 
 KERNEL_NAME = "sim_shade"
-KERNEL_SOURCES = [Path(__file__).parent / "kernels" / "shade.cpp"]
+KERNEL_SOURCES = [Path(__file__).parent / "shade_kernel.cpp"]
 _KERNEL: list = []
 _KERNEL_ERROR: list[str] = [""]
 
