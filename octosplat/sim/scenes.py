@@ -13,6 +13,7 @@ is z = 0. Mobile-base poses use x forward, y left, z up with the origin at the a
 from __future__ import annotations
 
 import abc
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth, check_rig
 from octosplat.sim import layouts
 from octosplat.sim.meshing import axis_angle
 from octosplat.sim.noise import DepthNoiseConfig, frame_rng, stereo_depth
-from octosplat.sim.render import Lighting, Renderer
+from octosplat.sim.render import Renderer
 from octosplat.sim.world import FruitTruth
 
 log = logging.getLogger(__name__)
@@ -133,28 +134,11 @@ class SimScene(Scene):
     Config: ClassVar[type[SimSceneConfig]]
 
     def __init__(self, config: SimSceneConfig, context: BuildContext | None = None) -> None:
-        if isinstance(config, dict):
-            config = self.Config(**config)
         super().__init__(config, context)
         t0 = time.perf_counter()
         self.layout = self._layout()
-        light = self.layout.lighting
-        if config.sun_elevation_deg is not None or config.sun_azimuth_deg is not None:
-            light = Lighting(
-                **{
-                    **light.__dict__,
-                    **(
-                        {"sun_elevation_deg": config.sun_elevation_deg}
-                        if config.sun_elevation_deg is not None
-                        else {}
-                    ),
-                    **(
-                        {"sun_azimuth_deg": config.sun_azimuth_deg}
-                        if config.sun_azimuth_deg is not None
-                        else {}
-                    ),
-                }
-            )
+        sun = {"sun_elevation_deg": config.sun_elevation_deg, "sun_azimuth_deg": config.sun_azimuth_deg}
+        light = dataclasses.replace(self.layout.lighting, **{k: v for k, v in sun.items() if v is not None})
         self.mesh = self.layout.world.build()
         self.renderer = Renderer(self.mesh, light, seed=config.seed)
         self._rest_vertices = self.mesh.vertices

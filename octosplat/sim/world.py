@@ -125,6 +125,7 @@ class World:
         seed: seeds the texture variation and the fruit surface sampling.
         entries: what was added, in instance-id order.
         plant_poses: [4, 4] pose of each added plant (index = plant id).
+        plant_variants: variant name of each added plant (same index).
     """
 
     seed: int = 0
