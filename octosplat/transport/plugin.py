@@ -1,4 +1,4 @@
-"""Registers the core transports: in-process (and Zenoh when its module loads)."""
+"""Registers the core transports: in-process, Zenoh, and ROS 2 (rclpy, imported when built)."""
 
 from octosplat import hookimpl
 
@@ -11,3 +11,6 @@ def octosplat_register_transports(register):
     from octosplat.transport.zenoh_transport import ZenohTransport
 
     register(ZenohTransport)
+    from octosplat.transport.ros2_transport import Ros2Transport
+
+    register(Ros2Transport)

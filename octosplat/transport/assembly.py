@@ -1,0 +1,175 @@
+"""Frames from streams of CDR-encoded ROS 2 messages: match by header stamp, decode, validate.
+
+Shared by every transport that receives the standard camera topics (Zenoh, ROS 2): each
+message arrives as raw CDR bytes with its role (colour, depth, camera info, pose, and
+optionally labels and confidence); once a stamp has every required role, the frame is decoded,
+validated and queued. Corrupt messages and invalid frames are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections import Counter, OrderedDict
+from collections.abc import Iterator
+from typing import Any
+
+from octosplat.core.errors import ValidationError
+from octosplat.core.types import Frame
+from octosplat.io.ros_messages import (
+    decode_camera_info,
+    decode_color,
+    decode_confidence,
+    decode_depth,
+    decode_labels,
+    decode_pose,
+    peek_header_stamp,
+    typestore,
+)
+
+IMAGE = "sensor_msgs/msg/Image"
+ROLES = {  # role -> (message type, decoder)
+    "color": (IMAGE, decode_color),
+    "depth": (IMAGE, decode_depth),
+    "labels": (IMAGE, decode_labels),
+    "confidence": (IMAGE, decode_confidence),
+    "camera_info": ("sensor_msgs/msg/CameraInfo", decode_camera_info),
+    "pose": ("geometry_msgs/msg/PoseStamped", lambda m: decode_pose(m.pose)),
+}
+REQUIRED = ("color", "depth", "camera_info", "pose")
+
+
+class FrameAssembler:
+    """Collects CDR messages by stamp and emits validated frames (thread-safe).
+
+    Args:
+        sync_tolerance: seconds two stamps may differ and still belong to one frame.
+        expect_labels: wait for labels and confidence too (frames segmented upstream).
+        max_pending: incomplete stamps kept before the oldest is dropped.
+        max_frames: complete frames buffered before the oldest is dropped (newest wins).
+    """
+
+    def __init__(
+        self, sync_tolerance: float, expect_labels: bool = False, max_pending: int = 16, max_frames: int = 4
+    ) -> None:
+        self.stats: Counter[str] = Counter()
+        self._tol = int(round(sync_tolerance * 1e9))
+        self._wanted = REQUIRED + (("labels", "confidence") if expect_labels else ())
+        self._max_pending = max_pending
+        self._max_frames = max_frames
+        self._lock = threading.Lock()
+        self._pending: OrderedDict[int, dict[str, bytes]] = OrderedDict()
+        self._frames: queue.Queue[Frame | None] = queue.Queue()
+        self._count = 0
+
+    def add(self, role: str, raw: bytes) -> None:
+        """Take one CDR message of ``role`` (see :data:`ROLES`)."""
+        try:
+            stamp = peek_header_stamp(raw)
+        except ValidationError:
+            self.stats["corrupt"] += 1
+            return
+        with self._lock:
+            key = next((s for s in self._pending if abs(s - stamp) <= self._tol), stamp)
+            parts = self._pending.setdefault(key, {})
+            parts[role] = raw
+            if not all(r in parts for r in self._wanted):
+                while len(self._pending) > self._max_pending:
+                    self._pending.popitem(last=False)
+                    self.stats["incomplete_dropped"] += 1
+                return
+            del self._pending[key]
+            frame = self._build(key, parts)
+        if frame is None:
+            return
+        while self._frames.qsize() >= self._max_frames:
+            try:
+                self._frames.get_nowait()
+                self.stats["frames_dropped"] += 1
+            except queue.Empty:
+                break
+        self._frames.put(frame)
+
+    def _build(self, stamp: int, parts: dict[str, bytes]) -> Frame | None:
+        ts = typestore()
+        decoded: dict[str, Any] = {}
+        for role, raw in parts.items():
+            msgtype, decode = ROLES[role]
+            try:
+                decoded[role] = decode(ts.deserialize_cdr(raw, msgtype))
+            except ValidationError as e:
+                self.stats[f"invalid {e.field}"] += 1
+                return None
+            except Exception:  # noqa: BLE001 - corrupt CDR raises many kinds of errors
+                self.stats[f"corrupt {role}"] += 1
+                return None
+        labels, conf = decoded.get("labels"), decoded.get("confidence")
+        try:
+            frame = Frame(
+                rgb=decoded["color"],
+                depth=decoded["depth"],
+                intrinsics=decoded["camera_info"],
+                T_world_cam=decoded["pose"],
+                timestamp=stamp / 1e9,
+                labels=labels if conf is not None else None,
+                confidence=conf if labels is not None else None,
+                frame_id=self._count,
+                extras={"stamp_ns": stamp},
+            )
+        except ValidationError as e:
+            self.stats[f"invalid {e.field}"] += 1
+            return None
+        self._count += 1
+        self.stats["frames"] += 1
+        return frame
+
+    def frames(self) -> Iterator[Frame]:
+        """Complete frames as they arrive, until :meth:`close`."""
+        while True:
+            frame = self._frames.get()
+            if frame is None:
+                return
+            yield frame
+
+    def next_frame(self, timeout: float) -> Frame | None:
+        """The next complete frame, or None after ``timeout`` seconds."""
+        try:
+            return self._frames.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """End :meth:`frames`."""
+        self._frames.put(None)
+
+
+def joint_trajectory_cdr(joints: Any, names: list[str], seconds: float) -> bytes:
+    """CDR bytes of a one-point ``trajectory_msgs/JointTrajectory`` reaching ``joints`` in ``seconds``."""
+    import numpy as np
+
+    q = np.asarray(joints, dtype=np.float64).reshape(-1)
+    if len(q) != len(names) or not np.all(np.isfinite(q)):
+        raise ValidationError("joint_goal", q.tolist(), f"{len(names)} finite joint positions")
+    ts = typestore()
+    T = ts.types
+    sec = int(seconds)
+    point = T["trajectory_msgs/msg/JointTrajectoryPoint"](
+        positions=q,
+        velocities=np.zeros(0),
+        accelerations=np.zeros(0),
+        effort=np.zeros(0),
+        time_from_start=T["builtin_interfaces/msg/Duration"](sec=sec, nanosec=int((seconds - sec) * 1e9)),
+    )
+    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="")
+    msg = T["trajectory_msgs/msg/JointTrajectory"](header=header, joint_names=list(names), points=[point])
+    return bytes(ts.serialize_cdr(msg, msg.__msgtype__))
+
+
+def decode_joint_goal(raw: bytes) -> tuple[list[str], Any]:
+    """``(joint_names, positions [n])`` of a CDR ``JointTrajectory``'s first point."""
+    import numpy as np
+
+    msg = typestore().deserialize_cdr(raw, "trajectory_msgs/msg/JointTrajectory")
+    if not msg.points:
+        raise ValidationError("joint_goal.points", "[]", "at least one trajectory point")
+    return list(msg.joint_names), np.asarray(msg.points[0].positions, dtype=np.float64)
