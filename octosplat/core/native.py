@@ -86,7 +86,12 @@ def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any
 
 
 # Modules that own compiled kernels; each calls register_kernel() when imported.
-KERNEL_MODULES = ("octosplat.splat.rasterizer", "octosplat.occupancy")
+KERNEL_MODULES = (
+    "octosplat.splat.rasterizer.cpu",
+    "octosplat.splat.losses",
+    "octosplat.occupancy.kernels",
+    "octosplat.sim.render",
+)
 _KERNELS: dict[str, Any] = {}
 
 
