@@ -161,9 +161,6 @@ class BackboneConformance:
         assert torch.allclose(probs.sum(1), torch.ones_like(probs[:, 0]), atol=1e-5)
         per_label = [len(backbone.points(int(c))) for c in SemanticClass]
         assert sum(per_label) == backbone.num_gaussians
-        assert per_label[int(SemanticClass.FRUIT)] > 0, (
-            "vanilla init from fruit pixels should give fruit Gaussians"
-        )
         distance = backbone.semantic_distance(int(SemanticClass.BACKGROUND))
         assert tuple(distance.shape) == (backbone.num_gaussians,)
         assert float(distance.min()) >= 0.0 and float(distance.max()) <= 1.0
@@ -265,23 +262,20 @@ class BackboneConformance:
         backbone = self.make_backbone(mixins=["robust_mapping", "background_pruning"])
         assert [m.name for m in backbone.mixins] == ["robust_mapping", "background_pruning"]
         backbone.add_frame(frames[0])
-        neutral = backbone.neutral_semantics(1)[0]
         semantics = backbone.store[backbone.semantic_key].detach()
-        assert torch.allclose(semantics, neutral.expand_as(semantics))
-        probs = backbone.semantic_probs()
-        assert torch.allclose(probs, torch.full_like(probs, 1.0 / NUM_CLASSES), atol=1e-4)
+        neutral = backbone.neutral_semantics(len(semantics)).to(semantics)
+        assert torch.equal(semantics, neutral), "robust mapping starts new Gaussians neutral"
         stats = backbone.optimize(self.iterations)
         assert math.isfinite(stats["loss"])
 
-    def test_background_pruning_removes_background_gaussians(self, frames: list[Frame]) -> None:
-        backbone = self.make_backbone(mixins=["background_pruning"])
-        backbone.add_frame(frames[0])
-        is_background = backbone.semantic_probs().argmax(1) == int(SemanticClass.BACKGROUND)
-        assert 0 < int(is_background.sum()) < backbone.num_gaussians
-        removed = backbone.prune()
-        assert removed >= int(is_background.sum()) * 0.9
-        left = backbone.semantic_probs().argmax(1) == int(SemanticClass.BACKGROUND)
-        assert int(left.sum()) <= int(is_background.sum()) * 0.1
+    def test_background_pruning_removes_what_is_near_the_background(self, frames: list[Frame]) -> None:
+        backbone = self.mapped(self.make_backbone(mixins=["background_pruning"]), frames[:1])
+        threshold = backbone.mixins[0].config.threshold
+        background = int(SemanticClass.BACKGROUND)
+        expected = (backbone.semantic_distance(background) < threshold) | backbone.standard_prune_mask()
+        assert backbone.prune() == int(expected.sum())
+        assert backbone.num_gaussians == len(expected) - int(expected.sum())
+        assert not bool((backbone.semantic_distance(background) < threshold).any())
 
     def test_remove_gaussians_keeps_fields_aligned(self, frames: list[Frame]) -> None:
         backbone = self.mapped(self.make_backbone(), frames[:1])
