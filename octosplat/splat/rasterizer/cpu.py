@@ -7,6 +7,7 @@ backward in C++. Computes in float32; builds on first use through ``octosplat.co
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 from pathlib import Path
@@ -49,6 +50,7 @@ KERNEL_CONSTANTS: list[float] = [
 ]
 
 
+@functools.lru_cache(maxsize=1)
 def _extension_name() -> str:
     # The shared header is not among the compiled sources, so its text goes into the name.
     digest = hashlib.sha256()
