@@ -11,7 +11,7 @@ import functools
 import hashlib
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor
@@ -20,6 +20,9 @@ from torch.autograd.function import FunctionCtx, once_differentiable
 from octosplat.core import native
 from octosplat.splat.rasterizer import constants as C
 from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid
+
+if TYPE_CHECKING:
+    from octosplat.splat.rasterizer import RasterOutput
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +193,7 @@ class _Composite(torch.autograd.Function):
         return (*grads, None, None, None)
 
 
-def rasterize_cpu(inp: RasterInputs):
+def rasterize_cpu(inp: RasterInputs) -> RasterOutput:
     """Render ``inp`` (CPU tensors) with the compiled kernel; returns a RasterOutput."""
     from octosplat.splat.rasterizer import RasterOutput
 

@@ -10,12 +10,15 @@ from __future__ import annotations
 
 import functools
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
 from octosplat.splat.rasterizer import constants as C
 from octosplat.splat.rasterizer.inputs import RasterInputs, count_invalid, screen_non_finite
+
+if TYPE_CHECKING:
+    from octosplat.splat.rasterizer import RasterOutput
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +40,7 @@ def gsplat_available() -> bool:
     return _gsplat() is not None
 
 
-def rasterize_gsplat(inp: RasterInputs):
+def rasterize_gsplat(inp: RasterInputs) -> RasterOutput:
     """Render ``inp`` (CUDA tensors) with ``gsplat.rasterization``; returns a RasterOutput."""
     from octosplat.splat.rasterizer import RasterOutput
 

@@ -115,7 +115,7 @@ def project(inp: RasterInputs) -> Projection:
     return Projection(means2d, conics, depths, radii, visible, ~finite)
 
 
-def _composite_rows(
+def _composite_pixels(
     py: Tensor, px: Tensor, means2d: Tensor, conics: Tensor, opac: Tensor, channels: Tensor
 ) -> tuple[Tensor, Tensor]:
     """Composite depth-sorted Gaussians over the pixels (px, py) -> ([P, Dc] sums, [P] alpha)."""
@@ -143,19 +143,23 @@ def composite(proj: Projection, opacities: Tensor, features: Tensor, width: int,
     means2d, conics = proj.means2d[idx], proj.conics[idx]
     opac = opacities[idx]
     channels = torch.cat([features[idx], proj.depths[idx, None]], dim=1)
-    rows_per_chunk = max(1, CHUNK_ELEMENTS // max(1, width * max(1, idx.numel())))
-    xs = torch.arange(width, dtype=dtype, device=device) + 0.5
+    # pixel chunks of at most CHUNK_ELEMENTS pixel x Gaussian pairs (checkpointed under autograd)
+    pixels_per_chunk = max(1, CHUNK_ELEMENTS // max(1, idx.numel()))
+    ys, xs = torch.meshgrid(
+        torch.arange(height, dtype=dtype, device=device) + 0.5,
+        torch.arange(width, dtype=dtype, device=device) + 0.5,
+        indexing="ij",
+    )
+    py_all, px_all = ys.reshape(-1), xs.reshape(-1)
     sums, alphas = [], []
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in (means2d, conics, opac, channels))
-    for y0 in range(0, height, rows_per_chunk):
-        ys = torch.arange(y0, min(height, y0 + rows_per_chunk), dtype=dtype, device=device) + 0.5
-        py = ys[:, None].expand(-1, width).reshape(-1)
-        px = xs[None, :].expand(ys.numel(), -1).reshape(-1)
-        args = (py, px, means2d, conics, opac, channels)
+    for p0 in range(0, height * width, pixels_per_chunk):
+        args = (py_all[p0 : p0 + pixels_per_chunk], px_all[p0 : p0 + pixels_per_chunk], means2d, conics, opac,
+                channels)  # fmt: skip
         if grad:
-            s, a = checkpoint(_composite_rows, *args, use_reentrant=False)
+            s, a = checkpoint(_composite_pixels, *args, use_reentrant=False)
         else:
-            s, a = _composite_rows(*args)
+            s, a = _composite_pixels(*args)
         sums.append(s)
         alphas.append(a)
     out = torch.cat(sums, dim=0).reshape(height, width, -1)
