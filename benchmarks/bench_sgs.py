@@ -46,6 +46,11 @@ CONFIGS: dict[str, dict[str, Any]] = {
         "mixins": ["robust_mapping", "background_pruning"],
         "lr": {"means": 1e-5, "opacities": 0.01, "scales": 0.009, "semantics": 0.02},
     },
+    "ours_authors": {  # their learning rates and their opacity pruning (0.4 at the last iteration)
+        "mixins": ["robust_mapping", "background_pruning"],
+        "lr": {"means": 1e-5, "opacities": 0.01, "scales": 0.009, "semantics": 0.02},
+        "pruning": {"start_after": 1, "every": 59, "stop_after": 20000, "min_opacity": 0.4},
+    },
 }
 
 
