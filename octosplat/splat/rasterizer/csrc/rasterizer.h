@@ -28,6 +28,11 @@ constexpr int64_t kParallelMin = 32768;
 // Eight-lane float vectors through the GCC/Clang vector extension: portable SIMD without
 // intrinsics (AVX2/AVX-512 on x86_64, two NEON registers on aarch64, SSE pairs elsewhere).
 constexpr int32_t kLanes = 8;
+#if defined(__GNUC__) && !defined(__clang__)
+// The helpers below are internal (static inline), so the ABI note for 32-byte vectors on targets
+// without AVX does not apply.
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
 typedef float v8f __attribute__((vector_size(32)));
 typedef int32_t v8i __attribute__((vector_size(32)));
 
