@@ -135,16 +135,18 @@ def _cli(*args):
     return subprocess.run([sys.executable, "-m", "octosplat.cli", *args], capture_output=True, text=True)
 
 
-def test_cli_config_show_validate_schema(tmp_path):
-    r = _cli("config", "show", str(ROOT / "configs" / "sim.yaml"), "--set", "backbone.iterations=7")
-    assert r.returncode == 0, r.stderr
-    assert yaml.safe_load(r.stdout)["backbone"]["iterations"] == 7
-    assert _cli("config", "validate", *map(str, SHIPPED)).returncode == 0
+def test_cli_config_show_validate_schema(tmp_path, capsys):
+    from octosplat.cli import main
+
+    assert main(["config", "show", str(ROOT / "configs" / "sim.yaml"), "--set", "backbone.iterations=7"]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["backbone"]["iterations"] == 7
+    assert main(["config", "validate", *map(str, SHIPPED)]) == 0
+    assert capsys.readouterr().out.count(": ok") == len(SHIPPED)
+    assert main(["config", "schema"]) == 0
+    assert json.loads(capsys.readouterr().out)["title"]
     bad = _write(tmp_path, "bad.yaml", "planner:\n  type: grahp\n")
-    r = _cli("config", "validate", str(bad))
+    r = _cli("config", "validate", str(bad))  # a real process: exit status and no traceback
     assert r.returncode == 2 and "Traceback" not in r.stderr and "did you mean 'graph'" in r.stderr
-    r = _cli("config", "schema")
-    assert r.returncode == 0 and json.loads(r.stdout)["title"]
 
 
 def test_committed_schema_file_is_current():
