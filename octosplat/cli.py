@@ -68,6 +68,8 @@ def cmd_config_validate(args: argparse.Namespace) -> int:
             load_config(path, args.set)
             print(f"{path}: ok")
         except OctoSplatError as e:
+            n = len(getattr(e, "messages", [None]))
+            print(f"{path}: invalid ({n} problem{'s' if n != 1 else ''})", file=sys.stderr)
             print(str(e), file=sys.stderr)
             status = 2
     return status
