@@ -1,19 +1,24 @@
 """Occupancy benchmark: frame integration against pyoctomap, and gain scoring of 20 candidates.
 
-Run: ``python benchmarks/bench_occupancy.py [--repeats 5] [--frames 6] [--threads 0]``.
+Run: ``python benchmarks/bench_occupancy.py [--repeats 3] [--frames 6] [--threads 0] [--scene greenhouse]``.
 
-Integration: the same simulated 640x480 RGB-D frames (Open3D ray casting of a plant row) go into
-``semantic_voxels`` (``integrate``) and into pyoctomap's ``OcTree.insertPointCloud`` (the points
-``Frame.backproject`` gives, max range 1.0 m, with and without ``discretize``), at 0.05 m and
-0.01 m. Each repeat builds both maps from empty and integrates every frame; the per-frame times of
-all repeats are pooled and their median reported. OctoMap's time excludes back-projection; ours
-includes it. Scoring: 20 candidate viewpoints on a 0.4 m sphere around a fruit, scored with UVC and
-OSAMCEP on the 0.05 m map built from the frames.
+Integration: the same 640x480 RGB-D frames of the simulated greenhouse row (``octosplat.sim``,
+stereo-like depth noise, ground-truth labels; ``--scene boxes`` uses the Open3D test scene
+instead) go into ``semantic_voxels`` (``integrate``) and into pyoctomap's
+``OcTree.insertPointCloud`` (the points ``Frame.backproject`` gives, max range 1.0 m, with and
+without ``discretize``), at 0.05 m and 0.01 m. Each repeat builds every map from empty and
+integrates all frames; per-frame wall-clock and CPU times of all repeats are pooled and their
+medians reported. OctoMap's time excludes back-projection; ours includes it. The speed-up compares
+against OctoMap's faster mode. On a shared machine the CPU-time ratio is the steadier number.
+
+Scoring: 20 candidates on a 0.4 m sphere around one fruit (from the 0.05 m map of the frames),
+scored with UVC and OSAMCEP.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
@@ -25,122 +30,159 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "occupancy"))
 
-from occupancy_scenes import plant_row, row_poses  # noqa: E402
-
 from octosplat.core.geometry import look_at  # noqa: E402
-from octosplat.core.types import CameraIntrinsics, Target, Viewpoint  # noqa: E402
+from octosplat.core.types import CameraIntrinsics, SemanticClass, Target, Viewpoint  # noqa: E402
 from octosplat.occupancy import SemanticVoxelConfig, SemanticVoxelMap  # noqa: E402
 
 
-def _median_ms(values: list[float]) -> float:
+class Timer:
+    """Wall-clock and process CPU time of a block, appended to two lists."""
+
+    def __init__(self, wall: list[float], cpu: list[float]) -> None:
+        self.wall, self.cpu = wall, cpu
+
+    def __enter__(self) -> Timer:
+        self.t, self.c = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall.append(time.perf_counter() - self.t)
+        self.cpu.append(time.process_time() - self.c)
+
+
+def ms(values: list[float]) -> float:
+    """Median in milliseconds."""
     return 1e3 * statistics.median(values)
 
 
+def greenhouse_frames(n: int, K: CameraIntrinsics) -> list:
+    """``n`` frames along the simulated greenhouse row 1, 0.45-0.6 m from the plants."""
+    from octosplat.sim.scenes import GreenhouseScene
+
+    scene = GreenhouseScene.create(row=1, seed=0)
+    rng = np.random.default_rng(1)
+    frames = []
+    for x in np.linspace(0.1, 1.4, n):
+        eye = np.array([x, -rng.uniform(0.45, 0.6), rng.uniform(0.3, 0.9)])
+        target = np.array([x + rng.uniform(-0.15, 0.15), 0.0, rng.uniform(0.3, 0.9)])
+        f = scene.observe(K, look_at(eye, target))
+        frames.append(f.with_segmentation(f.ground_truth.labels, np.ones(f.depth.shape, np.float32)))
+    return frames
+
+
+def box_frames(n: int, K: CameraIntrinsics) -> list:
+    """``n`` frames of the Open3D plant-row test scene."""
+    from occupancy_scenes import plant_row, row_poses
+
+    scene = plant_row(0)
+    return [scene.render(K, T, i) for i, T in enumerate(row_poses(n, seed=1))]
+
+
 def bench_integration(frames, resolution: float, repeats: int, threads: int) -> dict[str, float]:
-    """Median seconds per frame for ours and for OctoMap (discretize on and off)."""
+    """Median per-frame milliseconds (wall and CPU) of ours and of OctoMap's two modes."""
     import pyoctomap
 
-    ours, om_disc, om_full = [], [], []
+    t: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in ("ours", "disc", "rays")}
     clouds = [(f.backproject(), f.camera_center) for f in frames]
-    for _ in range(repeats):
+    for rep in range(repeats):
         m = SemanticVoxelMap(SemanticVoxelConfig(resolution=resolution, num_threads=threads))
         for f in frames:
-            t = time.perf_counter()
-            m.integrate(f)
-            ours.append(time.perf_counter() - t)
-        for store, disc in ((om_disc, True), (om_full, False)):
-            if not disc and resolution < 0.02 and store:
-                continue  # one pass of the slow mode is enough at fine resolution
+            with Timer(*t["ours"]):
+                m.integrate(f)
+        for key, disc in (("disc", True), ("rays", False)):
+            if key == "rays" and rep > 0 and resolution < 0.02:
+                continue  # the slow mode once is enough at fine resolution
             tree = pyoctomap.OcTree(resolution)
             for pts, origin in clouds:
-                t = time.perf_counter()
-                tree.insertPointCloud(pts, origin, max_range=1.0, discretize=disc)
-                store.append(time.perf_counter() - t)
-    return {
-        "ours": _median_ms(ours),
-        "octomap_discretize": _median_ms(om_disc),
-        "octomap_rays": _median_ms(om_full),
-    }
-
-
-def candidates(centre: np.ndarray, n: int = 20, radius: float = 0.4) -> list[Viewpoint]:
-    """``n`` viewpoints on the near half-sphere (towards -y) around ``centre``, looking at it."""
-    out = []
-    golden = np.pi * (3.0 - np.sqrt(5.0))
-    for i in range(n):
-        z = 0.8 * (1.0 - 2.0 * (i + 0.5) / n)
-        r = np.sqrt(1.0 - z * z)
-        az = golden * i
-        d = np.array([r * np.cos(az), -abs(r * np.sin(az)) - 0.2, z])
-        eye = centre + radius * d / np.linalg.norm(d)
-        out.append(Viewpoint(look_at(eye, centre), kind="exploitation", target_id=0))
+                with Timer(*t[key]):
+                    tree.insertPointCloud(pts, origin, max_range=1.0, discretize=disc)
+    out = {f"{k}_{w}": ms(v[i]) for k, v in t.items() for i, w in enumerate(("wall", "cpu"))}
+    out["memory_mb"] = m.memory_bytes() / 1e6
+    out["voxels"] = float(sum(m.counts()[k] for k in ("free", "occupied")))
     return out
 
 
 def fruit_target(m: SemanticVoxelMap, radius: float = 0.06) -> Target:
-    """A fruit target: the fruit voxels within ``radius`` of the first fruit voxel (one fruit)."""
-    fruit = m.occupied_points(label=1)
+    """A fruit target: the fruit voxels within ``radius`` of one fruit voxel (one fruit)."""
+    fruit = m.occupied_points(label=int(SemanticClass.FRUIT))
     if len(fruit) == 0:
-        return Target(centroid=np.array([0.5, 0.5, 0.5]), extent=np.full(3, 0.08))
-    near = fruit[np.linalg.norm(fruit - fruit[0], axis=1) < radius]
+        return Target(centroid=np.array([0.5, 0.0, 0.5]), extent=np.full(3, 0.08))
+    near = fruit[np.linalg.norm(fruit - fruit[len(fruit) // 2], axis=1) < radius]
     return Target(
         centroid=near.mean(axis=0), extent=near.max(axis=0) - near.min(axis=0), num_points=len(near)
     )
 
 
-def bench_scoring(frames, repeats: int) -> dict[str, float]:
-    """Median milliseconds to score 20 candidates with UVC, OSAMCEP and both, at 0.05 m."""
-    from octosplat.gains.osamcep import OSAMCEP
-    from octosplat.gains.uvc import UVC
+def candidates(centre: np.ndarray, n: int = 20, radius: float = 0.4) -> list[Viewpoint]:
+    """``n`` viewpoints on the aisle-side half-sphere (towards -y) around ``centre``, looking at it."""
+    out = []
+    golden = np.pi * (3.0 - np.sqrt(5.0))
+    for i in range(n):
+        z = 0.8 * (1.0 - 2.0 * (i + 0.5) / n)
+        r = np.sqrt(1.0 - z * z)
+        d = np.array([r * np.cos(golden * i), -abs(r * np.sin(golden * i)) - 0.2, z])
+        eye = centre + radius * d / np.linalg.norm(d)
+        out.append(Viewpoint(look_at(eye, centre), kind="exploitation", target_id=0))
+    return out
 
-    m = SemanticVoxelMap(SemanticVoxelConfig(resolution=0.05))
+
+def bench_scoring(frames, repeats: int, threads: int) -> dict[str, float]:
+    """Median milliseconds (wall and CPU) to score 20 candidates with UVC, OSAMCEP and both, at 0.05 m."""
+    from octosplat.gains import OSAMCEP, UVC
+
+    m = SemanticVoxelMap(SemanticVoxelConfig(resolution=0.05, num_threads=threads))
     for f in frames:
         m.integrate(f)
     targets = [fruit_target(m)]
-    centre = targets[0].centroid
-    vps = candidates(centre)
+    vps = candidates(targets[0].centroid)
     uvc, osa = UVC(UVC.Config()), OSAMCEP(OSAMCEP.Config())
-    times: dict[str, list[float]] = {"uvc": [], "osamcep": [], "both": []}
+    uvc.score(m, vps, targets)  # warm up
+    t: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in ("uvc", "osamcep", "both")}
     for _ in range(repeats):
-        t = time.perf_counter()
-        uvc.score(m, vps, targets)
-        t1 = time.perf_counter()
-        osa.score(m, vps, targets)
-        t2 = time.perf_counter()
-        times["uvc"].append(t1 - t)
-        times["osamcep"].append(t2 - t1)
-        times["both"].append(t2 - t)
-    return {k: _median_ms(v) for k, v in times.items()}
+        with Timer(*t["both"]):
+            with Timer(*t["uvc"]):
+                uvc.score(m, vps, targets)
+            with Timer(*t["osamcep"]):
+                osa.score(m, vps, targets)
+    return {f"{k}_{w}": ms(v[i]) for k, v in t.items() for i, w in enumerate(("wall", "cpu"))}
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Print the benchmark table."""
+    """Print the benchmark tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--threads", type=int, default=0, help="OpenMP threads of our kernels (0: all cores)")
+    ap.add_argument("--scene", choices=("greenhouse", "boxes"), default="greenhouse")
     args = ap.parse_args(argv)
-    K = CameraIntrinsics.from_fov(640, 480, 60.0)
-    scene = plant_row(0)
-    frames = [scene.render(K, T, i) for i, T in enumerate(row_poses(args.frames, seed=1))]
+    if args.scene == "greenhouse":
+        from octosplat.sim.scenes import default_intrinsics
+
+        K = default_intrinsics(640, 480)
+        frames = greenhouse_frames(args.frames, K)
+    else:
+        K = CameraIntrinsics.from_fov(640, 480, 60.0)
+        frames = box_frames(args.frames, K)
     SemanticVoxelMap(SemanticVoxelConfig()).integrate(frames[0])  # build / load the kernels first
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}")
     print(
-        f"machine: {platform.machine()}, {platform.processor() or 'cpu'}; "
-        f"{args.frames} frames x {args.repeats} repeats"
+        f"scene {args.scene}, {args.frames} frames x {args.repeats} repeats, threads {args.threads or 'all'}"
     )
-    print("integrate one 640x480 frame (median ms per frame)")
-    print(f"{'res':>6} {'ours':>9} {'octomap':>9} {'octomap':>10} {'speed-up':>9}")
-    print(f"{'(m)':>6} {'':>9} {'discret.':>9} {'all rays':>10} {'(best)':>9}")
+    print("integrate one 640x480 frame: median ms per frame, wall (cpu)")
+    print(f"{'res':>5} {'ours':>15} {'octomap discr.':>16} {'octomap rays':>16} {'speed-up':>16}  memory")
     for res in (0.05, 0.01):
         r = bench_integration(frames, res, args.repeats, args.threads)
-        best = min(r["octomap_discretize"], r["octomap_rays"])
-        print(
-            f"{res:6.2f} {r['ours']:9.2f} {r['octomap_discretize']:9.2f} {r['octomap_rays']:10.2f} "
-            f"{best / r['ours']:8.1f}x"
-        )
-    s = bench_scoring(frames, args.repeats)
-    print("score 20 candidates at 0.05 m (median ms)")
-    print(f"  UVC {s['uvc']:.1f}   OSAMCEP {s['osamcep']:.1f}   both {s['both']:.1f}   (goal <= 100)")
+        best = "disc" if r["disc_wall"] <= r["rays_wall"] else "rays"
+        ours = f"{r['ours_wall']:7.1f} ({r['ours_cpu']:5.1f})"
+        disc = f"{r['disc_wall']:8.1f} ({r['disc_cpu']:5.1f})"
+        rays = f"{r['rays_wall']:8.1f} ({r['rays_cpu']:5.1f})"
+        gain = f"{r[best + '_wall'] / r['ours_wall']:6.1f}x ({r[best + '_cpu'] / r['ours_cpu']:5.1f}x)"
+        print(f"{res:5.2f} {ours} {disc} {rays} {gain}  {r['memory_mb']:.1f} MB, {r['voxels']:.0f} voxels")
+    s = bench_scoring(frames, max(args.repeats, 5), args.threads)
+    print("score 20 candidates at 0.05 m: median ms, wall (cpu); goal <= 100 for both")
+    parts = [f"{k} {s[k + '_wall']:.1f} ({s[k + '_cpu']:.1f})" for k in ("uvc", "osamcep", "both")]
+    print("  " + "   ".join(parts))
     return 0
 
 

@@ -76,13 +76,14 @@ class BlockGrid:
         count: number of allocated blocks (ids 0 .. count - 1).
         block_coords: [capacity, 3] int64 block coordinates of each block id (rows < count in use).
         pool: [capacity * B^3, C + 1] float32 per voxel: C class log-odds, then the stamp's bits.
+        visits: [capacity * B^3 / 64] int64 scratch bitmap of the voxels one frame has updated.
         logodds: [capacity * B^3, C] float32 view of the class log-odds in ``pool``.
         stamp: [capacity * B^3] int32 view: frame that last updated each voxel (0: never, unknown).
     """
 
     def __init__(self, block_size: int, num_classes: int, prior: float) -> None:
-        if block_size < 2 or block_size & (block_size - 1):
-            raise ValueError(f"block_size must be a power of two >= 2, got {block_size}")
+        if block_size < 4 or block_size & (block_size - 1):
+            raise ValueError(f"block_size must be a power of two >= 4, got {block_size}")
         self.block_size = block_size
         self.shift = block_size.bit_length() - 1
         self.num_classes = num_classes
@@ -92,6 +93,7 @@ class BlockGrid:
         self.count = 0
         self.block_coords = np.zeros((0, 3), dtype=np.int64)
         self.pool = np.zeros((0, num_classes + 1), dtype=np.float32)
+        self.visits = np.zeros(0, dtype=np.int64)
 
     @property
     def logodds(self) -> np.ndarray:
@@ -169,9 +171,11 @@ class BlockGrid:
         V, n = self.voxels_per_block, self.count
         coords = np.empty((cap, 3), dtype=np.int64)
         pool = np.empty((cap * V, self.num_classes + 1), dtype=np.float32)
+        visits = np.zeros(cap * V // 64, dtype=np.int64)
         coords[:n] = self.block_coords[:n]
         pool[: n * V] = self.pool[: n * V]
-        self.block_coords, self.pool = coords, pool
+        visits[: n * V // 64] = self.visits[: n * V // 64]
+        self.block_coords, self.pool, self.visits = coords, pool, visits
 
     def blocks_in_box(self, lo: np.ndarray, hi: np.ndarray) -> int:
         """Number of blocks overlapping voxel keys ``[lo, hi)`` (an upper bound for one frame's needs)."""
@@ -266,5 +270,6 @@ class BlockGrid:
         self.count = len(coords)
         self.block_coords = coords.copy()
         self.pool = np.empty((n, self.num_classes + 1), dtype=np.float32)
+        self.visits = np.zeros(n // 64, dtype=np.int64)
         self.logodds[:] = logodds
         self.stamp[:] = stamp

@@ -24,7 +24,7 @@ KERNEL_NAME = "octosplat_voxels"
 SOURCES = [Path(__file__).with_name("voxel_kernels.cpp")]
 
 EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-"""keys [M, 3] int64, votes [M, C] float32, hits [M] int32, stats [3] int64 (valid, rejected, beyond)."""
+"""keys [M, 3] int64, votes [M, C] int64, hits [M] int32, stats [9] int64 (valid, rejected, beyond, box)."""
 
 CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """offsets [R + 1] int64, centres [V, 3], state [V] int8, p_occ [V], class distribution [V, 1 + C]."""
@@ -120,6 +120,7 @@ class NativeKernels:
         block_coords: np.ndarray,
         alloc: np.ndarray,
         pool: np.ndarray,
+        visits: np.ndarray,
         params: np.ndarray,
         frame: int,
         labelled: bool,
@@ -138,6 +139,7 @@ class NativeKernels:
             torch.from_numpy(block_coords),
             torch.from_numpy(alloc),
             torch.from_numpy(pool),
+            torch.from_numpy(visits),
             _t(params.astype(np.float32)),
             int(frame),
             bool(labelled),

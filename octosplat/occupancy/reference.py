@@ -79,10 +79,9 @@ def _collect(
     R = max_range * inv_res
     keys: dict[tuple[int, int, int], int] = {}
     out_keys: list[tuple[int, int, int]] = []
-    votes: list[np.ndarray] = []
+    votes: list[list[int]] = []
     hits: list[int] = []
     n_valid = n_beyond = 0
-    one = np.float32(1.0)
     for idx in np.flatnonzero(valid):
         P = [float(p[idx, a]) * inv_res for a in range(3)]
         if all(abs(v) < float((1 << 20) - 2) for v in P):
@@ -107,18 +106,27 @@ def _collect(
         if slot is None:
             slot = keys[key] = len(out_keys)
             out_keys.append(key)
-            votes.append(np.zeros(num_classes, dtype=np.float32))
+            votes.append([0] * num_classes)
             hits.append(0)
         if hit:
             hits[slot] += 1
             if labels is not None:
-                w = conf[idx] if conf is not None else one
-                votes[slot][labels[idx]] = np.float32(votes[slot][labels[idx]] + w)
+                w = math.floor(float(conf[idx]) * 65536.0 + 0.5) if conf is not None else 65536
+                votes[slot][int(labels[idx])] += w
     m = len(out_keys)
-    stats = np.array([n_valid, len(p) - n_valid, n_beyond], dtype=np.int64)
+    lo = [math.floor(O[a]) for a in range(3)]
+    hi = list(lo)
+    Ot = (float(O[0]), float(O[1]), float(O[2]))
+    for s, key in enumerate(out_keys):
+        E = ray_end(Ot, key, hits[s] > 0, R)
+        for a in range(3):
+            lo[a], hi[a] = min(lo[a], math.floor(E[a])), max(hi[a], math.floor(E[a]))
+    stats = np.array(
+        [n_valid, len(p) - n_valid, n_beyond, *(v - 1 for v in lo), *(v + 2 for v in hi)], dtype=np.int64
+    )
     return (
         np.array(out_keys, dtype=np.int64).reshape(m, 3),
-        np.array(votes, dtype=np.float32).reshape(m, num_classes),
+        np.array(votes, dtype=np.int64).reshape(m, num_classes),
         np.array(hits, dtype=np.int32),
         stats,
     )
@@ -139,7 +147,7 @@ def frame_ends_depth(
     Args:
         depth: [H, W] float32 z-depth, metres.
         labels: [H, W] int64 class ids or None.
-        conf: [H, W] float32 vote weights or None.
+        conf: [H, W] float32 vote weights in [0, 1] or None (weight 1).
         K: [4] float64 fx, fy, cx, cy.
         T: [4, 4] float64 T_world_cam.
         inv_res: 1 / resolution, 1/m.
@@ -147,8 +155,9 @@ def frame_ends_depth(
         num_classes: C.
 
     Returns:
-        keys [M, 3] int64 end voxels in first-seen pixel order, votes [M, C] float32, hits [M] int32
-        (points within range in each voxel), stats [3] int64 (valid, rejected, beyond range).
+        keys [M, 3] int64 end voxels in first-seen pixel order, votes [M, C] int64 (confidence sums in
+        units of 2^-16), hits [M] int32 (points within range in each voxel), stats [9] int64 (valid,
+        rejected, beyond range, then the voxel box [lo, hi) holding every ray, with a margin).
     """
     H, W = depth.shape
     z32 = depth.reshape(-1)
@@ -222,6 +231,7 @@ def apply_frame(
     block_coords: np.ndarray,
     alloc: np.ndarray,
     pool: np.ndarray,
+    visits: np.ndarray,
     params: np.ndarray,
     frame: int,
     labelled: bool,
@@ -239,6 +249,8 @@ def apply_frame(
         block_coords: [capacity, 3] int64, written for new blocks.
         alloc: [2] int64 (blocks in use, capacity), updated in place.
         pool: [P, C + 1] float32 voxels (C class log-odds, then the int32 stamp), edited in place.
+        visits: the kernels' visit bitmap; unused here (a voxel stamped with ``frame`` was updated in
+            this frame), so a call after an overflow also completes the frame.
         params: [6] float32 psi, phi, l_min, l_max, unlabelled increment, prior.
 
     Returns:
@@ -260,7 +272,7 @@ def apply_frame(
         idx = A.index(key)
         if idx < 0 or stamp[idx] == fr:
             continue
-        best, top = -1, np.float32(0.0)
+        best, top = -1, 0
         if labelled:
             for c in range(C):
                 if votes[s, c] > top:

@@ -159,10 +159,15 @@ class SemanticVoxelMap(OccupancyMap):
 
     # ------------------------------------------------------------------------------ integration
     def integrate(self, frame: Frame) -> IntegrationStats:
-        """Insert one frame (labels optional: the unlabelled policy applies). Never raises on bad pixels."""
-        return self.integrate_depth(
-            frame.depth, frame.intrinsics, frame.T_world_cam, frame.labels, frame.confidence
-        )
+        """Insert one frame (labels optional: the unlabelled policy applies). Never raises on bad pixels.
+
+        A :class:`Frame` validated its arrays and pose on construction, so they are not checked again.
+        """
+        t0 = time.perf_counter()
+        depth = np.ascontiguousarray(frame.depth, dtype=np.float32)
+        labels = None if frame.labels is None else np.ascontiguousarray(frame.labels, dtype=np.int64)
+        conf = None if frame.confidence is None else np.ascontiguousarray(frame.confidence, dtype=np.float32)
+        return self._integrate_image(depth, frame.intrinsics, frame.T_world_cam, labels, conf, t0)
 
     def integrate_depth(
         self,
@@ -188,6 +193,9 @@ class SemanticVoxelMap(OccupancyMap):
         T = check_rigid(T_world_cam, "T_world_cam")
         depth = check_depth(depth, intrinsics)
         labels, confidence = check_semantics(labels, confidence, depth.shape, self.num_classes)
+        return self._integrate_image(depth, intrinsics, T, labels, confidence, t0)
+
+    def _integrate_image(self, depth, intrinsics, T, labels, confidence, t0: float) -> IntegrationStats:
         with self._lock:
             if self._origin_unusable(T[:3, 3]):
                 return self._drop(int(np.isfinite(depth).sum()), t0)
@@ -256,7 +264,7 @@ class SemanticVoxelMap(OccupancyMap):
         if len(keys):
             O = origin * self.inv_res
             R = self.config.max_range * self.inv_res
-            lo, hi = self._frame_box(keys, hits, O, R)
+            lo, hi = counts[3:6].copy(), counts[6:9].copy()
             box = self._admit(lo, hi)
             if box is None:
                 stats.clipped = int(hits.sum())
@@ -264,6 +272,7 @@ class SemanticVoxelMap(OccupancyMap):
                 self.frames += 1
                 g = self.grid
                 g.reserve(g.blocks_in_box(np.maximum(lo, box[0]), np.minimum(hi, box[1])))
+                g.visits[: g.count * g.voxels_per_block // 64] = 0
                 first = True
                 while True:
                     alloc = np.array([g.count, g.capacity], dtype=np.int64)
@@ -277,6 +286,7 @@ class SemanticVoxelMap(OccupancyMap):
                         g.block_coords,
                         alloc,
                         g.pool,
+                        g.visits,
                         self._params,
                         self.frames,
                         labelled,
@@ -291,21 +301,6 @@ class SemanticVoxelMap(OccupancyMap):
             log.warning("%d points outside the map's bounds were clipped", stats.clipped)
         stats.seconds = time.perf_counter() - t0
         return stats
-
-    @staticmethod
-    def _frame_box(
-        keys: np.ndarray, hits: np.ndarray, O: np.ndarray, R: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Voxel keys [lo, hi) that hold every ray of a frame (ends beyond range cut at R, plus a margin)."""
-        ends = keys.astype(np.float64) + 0.5
-        far = hits <= 0
-        if far.any():
-            dv = ends[far] - O
-            ends[far] = O + dv / np.linalg.norm(dv, axis=1, keepdims=True) * R
-        ends = np.concatenate([ends, O[None]])
-        return np.floor(ends.min(axis=0)).astype(np.int64) - 1, np.floor(ends.max(axis=0)).astype(
-            np.int64
-        ) + 2
 
     def _admit(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The clip box [lo, hi) of voxel keys this frame may touch, after the growth policy."""

@@ -86,11 +86,20 @@ Pool make_pool(const torch::Tensor& pool) {
   return Pool{pool.data_ptr<float>(), pool.size(1) - 1};
 }
 
+// Claim voxel idx for this frame in the visit bitmap: true for the first claim only.
+inline bool claim(uint64_t* visits, int64_t idx) {
+  uint64_t* word = visits + (idx >> 6);
+  const uint64_t bit = uint64_t(1) << (idx & 63);
+  if (__atomic_load_n(word, __ATOMIC_RELAXED) & bit) return false;
+  return !(__atomic_fetch_or(word, bit, __ATOMIC_RELAXED) & bit);
+}
+
 // Allocates blocks on first touch during one apply_frame call. A new block gets the prior in every
 // class and stamp 0 before its id is published, so other threads never see it half-initialised.
 struct Allocator {
   int32_t* block_index;
   int64_t* block_coords;  // [capacity, 3]
+  uint64_t* visits;       // [capacity * B^3 / 64] bit per voxel: updated in this frame
   Pool pool;
   int64_t count;
   int64_t capacity;
@@ -125,6 +134,7 @@ struct Allocator {
             for (int64_t c = 0; c < pool.C; ++c) hv[c] = prior;
             *pool.stamp(v) = 0;
           }
+          std::fill(visits + int64_t(b) * (voxels / 64), visits + (int64_t(b) + 1) * (voxels / 64), uint64_t(0));
           __atomic_store_n(block_index + c, b, __ATOMIC_RELEASE);
         } else {
           overflow = true;
@@ -154,45 +164,35 @@ Grid make_grid(const torch::Tensor& block_index, const torch::Tensor& meta) {
   return g;
 }
 
-// Axis of the smallest of three crossing distances, ties broken as OctoMap does (strict comparisons).
-inline int argmin3(const double* t) {
-  const bool a01 = t[0] < t[1], a02 = t[0] < t[2], a12 = t[1] < t[2];
-  return a01 ? (a02 ? 0 : 2) : (a12 ? 1 : 2);
-}
-
 // Amanatides-Woo traversal of the segment from O to E (voxel units), in OctoMap's computeRayKeys order:
 // the origin voxel first, the voxel containing E excluded, stop where the segment is left.
 template <class Visit>
 inline void segment_keys(const double* O, const double* E, Visit&& visit) {
-  int64_t cur[3] = {int64_t(std::floor(O[0])), int64_t(std::floor(O[1])), int64_t(std::floor(O[2]))};
-  const int64_t end[3] = {int64_t(std::floor(E[0])), int64_t(std::floor(E[1])), int64_t(std::floor(E[2]))};
-  if (cur[0] == end[0] && cur[1] == end[1] && cur[2] == end[2]) return;
-  double d[3] = {E[0] - O[0], E[1] - O[1], E[2] - O[2]};
-  const double len = std::sqrt((d[0] * d[0] + d[1] * d[1]) + d[2] * d[2]);
-  int step[3];
-  double tmax[3], tdelta[3];
-  for (int a = 0; a < 3; ++a) {
-    d[a] = d[a] / len;
-    step[a] = d[a] > 0.0 ? 1 : (d[a] < 0.0 ? -1 : 0);
-    if (step[a] != 0) {
-      const double border = double(cur[a]) + (step[a] > 0 ? 1.0 : 0.0);
-      tmax[a] = (border - O[a]) / d[a];
-      tdelta[a] = 1.0 / std::fabs(d[a]);
-    } else {
-      tmax[a] = BIG;
-      tdelta[a] = BIG;
-    }
-  }
-  visit(cur);
+  // scalars rather than arrays indexed by the stepping axis, so everything stays in registers
+  int64_t cx = int64_t(std::floor(O[0])), cy = int64_t(std::floor(O[1])), cz = int64_t(std::floor(O[2]));
+  const int64_t ex = int64_t(std::floor(E[0])), ey = int64_t(std::floor(E[1])), ez = int64_t(std::floor(E[2]));
+  if (cx == ex && cy == ey && cz == ez) return;
+  double dx = E[0] - O[0], dy = E[1] - O[1], dz = E[2] - O[2];
+  const double len = std::sqrt((dx * dx + dy * dy) + dz * dz);
+  dx = dx / len, dy = dy / len, dz = dz / len;
+  const int64_t sx = dx > 0.0 ? 1 : (dx < 0.0 ? -1 : 0);
+  const int64_t sy = dy > 0.0 ? 1 : (dy < 0.0 ? -1 : 0);
+  const int64_t sz = dz > 0.0 ? 1 : (dz < 0.0 ? -1 : 0);
+  double tx = BIG, ty = BIG, tz = BIG, ux = BIG, uy = BIG, uz = BIG;
+  if (sx != 0) tx = ((double(cx) + (sx > 0 ? 1.0 : 0.0)) - O[0]) / dx, ux = 1.0 / std::fabs(dx);
+  if (sy != 0) ty = ((double(cy) + (sy > 0 ? 1.0 : 0.0)) - O[1]) / dy, uy = 1.0 / std::fabs(dy);
+  if (sz != 0) tz = ((double(cz) + (sz > 0 ? 1.0 : 0.0)) - O[2]) / dz, uz = 1.0 / std::fabs(dz);
+  visit(cx, cy, cz);
   const int64_t cap = int64_t(3.0 * len) + 8;  // a segment crosses at most 3 * len + 3 voxels
   for (int64_t n = 0; n < cap; ++n) {
-    const int dim = argmin3(tmax);
-    cur[dim] += step[dim];
-    tmax[dim] += tdelta[dim];
-    if (cur[0] == end[0] && cur[1] == end[1] && cur[2] == end[2]) break;
-    const double dist = std::min(std::min(tmax[0], tmax[1]), tmax[2]);
-    if (dist > len) break;
-    visit(cur);
+    // the axis of the smallest crossing distance, ties broken as OctoMap does (strict comparisons)
+    const bool a01 = tx < ty, a02 = tx < tz, a12 = ty < tz;
+    const bool mx = a01 && a02, my = !a01 && a12, mz = !mx && !my;
+    cx += mx ? sx : 0, cy += my ? sy : 0, cz += mz ? sz : 0;
+    tx += mx ? ux : 0.0, ty += my ? uy : 0.0, tz += mz ? uz : 0.0;
+    if (cx == ex && cy == ey && cz == ez) break;
+    if (std::min(std::min(tx, ty), tz) > len) break;
+    visit(cx, cy, cz);
   }
 }
 
@@ -287,56 +287,114 @@ struct PointKeys {
   explicit PointKeys(int64_t count) : packed(new int64_t[count]), kind(new int8_t[count]), n(count) {}
 };
 
-// Deduplicate end voxels in point order; votes are confidence-weighted label counts of the hits.
-std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labels, const float* conf,
-                                        int64_t num_classes) {
-  const int64_t n = pk.n;
-  const int64_t* packed = pk.packed.get();
-  const int8_t* kind = pk.kind.get();
-  int64_t valid = 0, beyond = 0, changes = 0, last = -1;
-  for (int64_t idx = 0; idx < n; ++idx) {
-    if (kind[idx] == 0) continue;
-    ++valid;
-    beyond += kind[idx] == 2;
-    if (packed[idx] != last) ++changes;
-    last = packed[idx];
-  }
-  KeyTable table(changes);
-  std::vector<int64_t> slot_key;
-  std::vector<float> votes;
+// Fixed-point weight of one label vote: confidence in units of 2^-16, so vote sums are exact integers and
+// do not depend on the order (or the threads) that add them.
+inline int64_t vote_weight(const float* conf, int64_t idx) {
+  return conf != nullptr ? int64_t(std::floor(double(conf[idx]) * 65536.0 + 0.5)) : int64_t(65536);
+}
+
+// End voxels of one contiguous range of points, in first-appearance order.
+struct Stripe {
+  std::vector<int64_t> keys;
+  std::vector<int64_t> votes;  // [size * C]
   std::vector<int32_t> hits;
-  slot_key.reserve(changes);
-  last = -1;
-  int32_t slot = -1;
-  for (int64_t idx = 0; idx < n; ++idx) {
-    if (kind[idx] == 0) continue;
-    if (packed[idx] != last) {
-      bool inserted = false;
-      slot = table.find_or_insert(packed[idx], int32_t(slot_key.size()), &inserted);
-      if (inserted) {
-        slot_key.push_back(packed[idx]);
-        votes.resize(votes.size() + num_classes, 0.0f);
-        hits.push_back(0);
-      }
+  int64_t valid = 0, beyond = 0;
+
+  void collect(const PointKeys& pk, int64_t begin, int64_t end, const int64_t* labels, const float* conf,
+               int64_t C) {
+    const int64_t* packed = pk.packed.get();
+    const int8_t* kind = pk.kind.get();
+    int64_t changes = 0, last = -1;
+    for (int64_t idx = begin; idx < end; ++idx) {
+      if (kind[idx] == 0) continue;
+      ++valid;
+      beyond += kind[idx] == 2;
+      if (packed[idx] != last) ++changes;
       last = packed[idx];
     }
-    if (kind[idx] == 1) {
-      hits[slot] += 1;
-      if (labels != nullptr) votes[int64_t(slot) * num_classes + labels[idx]] += conf != nullptr ? conf[idx] : 1.0f;
+    KeyTable table(changes);
+    keys.reserve(changes);
+    last = -1;
+    int32_t slot = -1;
+    for (int64_t idx = begin; idx < end; ++idx) {
+      if (kind[idx] == 0) continue;
+      if (packed[idx] != last) {
+        bool inserted = false;
+        slot = table.find_or_insert(packed[idx], int32_t(keys.size()), &inserted);
+        if (inserted) {
+          keys.push_back(packed[idx]);
+          votes.resize(votes.size() + C, 0);
+          hits.push_back(0);
+        }
+        last = packed[idx];
+      }
+      if (kind[idx] == 1) {
+        hits[slot] += 1;
+        if (labels != nullptr) votes[int64_t(slot) * C + labels[idx]] += vote_weight(conf, idx);
+      }
     }
   }
-  const int64_t m = int64_t(slot_key.size());
-  auto keys_t = torch::empty({m, 3}, torch::kInt64);
-  auto votes_t = torch::zeros({m, num_classes}, torch::kFloat32);
-  auto hits_t = torch::empty({m}, torch::kInt32);
-  auto stats_t = torch::empty({3}, torch::kInt64);
-  int64_t* kd = keys_t.data_ptr<int64_t>();
-  for (int64_t s = 0; s < m; ++s) unpack_key(slot_key[s], kd + 3 * s);
-  if (m > 0) {
-    std::copy(votes.begin(), votes.end(), votes_t.data_ptr<float>());
-    std::copy(hits.begin(), hits.end(), hits_t.data_ptr<int32_t>());
+};
+
+// Deduplicate end voxels over all points. Stripes of points are deduplicated in parallel and merged in
+// order, which yields the same slots, in the same (first-appearance) order, as one serial pass. Also
+// returns the voxel box [lo, hi) that holds every ray of the frame (plus a one-voxel margin).
+std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labels, const float* conf,
+                                        int64_t C, const double* O, double R, int64_t threads) {
+  const int64_t n = pk.n;
+  const int T = int(std::max<int64_t>(1, std::min<int64_t>(threads, n / 50000)));
+  std::vector<Stripe> stripes(T);
+#pragma omp parallel for num_threads(T) schedule(static, 1) if (T > 1)
+  for (int t = 0; t < T; ++t) stripes[t].collect(pk, n * t / T, n * (t + 1) / T, labels, conf, C);
+  int64_t total = 0, valid = 0, beyond = 0;
+  for (const Stripe& st : stripes) total += int64_t(st.keys.size()), valid += st.valid, beyond += st.beyond;
+  Stripe merged;
+  merged.keys.reserve(total);
+  merged.votes.reserve(total * C);
+  merged.hits.reserve(total);
+  if (T == 1) {
+    merged = std::move(stripes[0]);
+  } else {
+    KeyTable table(total);
+    for (const Stripe& st : stripes) {
+      for (size_t i = 0; i < st.keys.size(); ++i) {
+        bool inserted = false;
+        const int32_t slot = table.find_or_insert(st.keys[i], int32_t(merged.keys.size()), &inserted);
+        if (inserted) {
+          merged.keys.push_back(st.keys[i]);
+          merged.votes.insert(merged.votes.end(), st.votes.begin() + i * C, st.votes.begin() + (i + 1) * C);
+          merged.hits.push_back(st.hits[i]);
+        } else {
+          for (int64_t c = 0; c < C; ++c) merged.votes[int64_t(slot) * C + c] += st.votes[i * C + c];
+          merged.hits[slot] += st.hits[i];
+        }
+      }
+    }
   }
+  const int64_t m = int64_t(merged.keys.size());
+  auto keys_t = torch::empty({m, 3}, torch::kInt64);
+  auto votes_t = torch::zeros({m, C}, torch::kInt64);
+  auto hits_t = torch::empty({m}, torch::kInt32);
+  auto stats_t = torch::empty({9}, torch::kInt64);
+  int64_t* kd = keys_t.data_ptr<int64_t>();
   int64_t* st = stats_t.data_ptr<int64_t>();
+  for (int a = 0; a < 3; ++a) st[3 + a] = st[6 + a] = int64_t(std::floor(O[a]));
+  for (int64_t s = 0; s < m; ++s) {
+    int64_t* key = kd + 3 * s;
+    unpack_key(merged.keys[s], key);
+    double E[3];
+    ray_end(O, key, merged.hits[s] > 0, R, E);
+    for (int a = 0; a < 3; ++a) {
+      const int64_t e = int64_t(std::floor(E[a]));
+      st[3 + a] = std::min(st[3 + a], e);
+      st[6 + a] = std::max(st[6 + a], e);
+    }
+  }
+  for (int a = 0; a < 3; ++a) st[3 + a] -= 1, st[6 + a] += 2;
+  if (m > 0) {
+    std::copy(merged.votes.begin(), merged.votes.end(), votes_t.data_ptr<int64_t>());
+    std::copy(merged.hits.begin(), merged.hits.end(), hits_t.data_ptr<int32_t>());
+  }
   st[0] = valid;
   st[1] = n - valid;
   st[2] = beyond;
@@ -392,7 +450,7 @@ std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor l
       pk.kind[idx] = classify(p, O, inv_res, R, &pk.packed[idx]);
     }
   }
-  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, threads);
 }
 
 // End voxels of a world point cloud [N, 3] seen from `origin` [3].
@@ -413,19 +471,21 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
   for (int64_t idx = 0; idx < n; ++idx) {
     pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R, &pk.packed[idx]);
   }
-  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes);
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, threads);
 }
 
 // Apply one frame: hits first (class = argmax of votes, or unlabelled), then free space along every ray
-// (ray_end(); range_vox is max_range in voxels), each voxel at most once: a voxel stamped with `frame` is
-// skipped, so a second call after an overflow completes the frame without counting anything twice.
+// (ray_end(); range_vox is max_range in voxels), each voxel at most once. A visit bitmap (one bit per voxel,
+// cleared by the caller before a frame) records the voxels updated in this frame; it stays small enough to
+// live in cache, so the many repeated visits near the camera do not touch the voxels themselves. A second
+// call with the same bitmap after an overflow completes the frame without counting anything twice.
 // Blocks are allocated on first touch; alloc: int64 [2] = (blocks in use, capacity), updated in place.
 // params: psi, phi, l_min, l_max, unlabelled increment, prior. Returns int64 [4]: voxels hit, voxels
 // freed, hit points clipped, 1 if the pool ran out of capacity (call again after growing it).
 torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::Tensor votes, torch::Tensor hits,
                           double range_vox, torch::Tensor block_index, torch::Tensor meta, torch::Tensor block_coords,
-                          torch::Tensor alloc, torch::Tensor pool, torch::Tensor params, int64_t frame, bool labelled,
-                          int64_t threads) {
+                          torch::Tensor alloc, torch::Tensor pool, torch::Tensor visits, torch::Tensor params,
+                          int64_t frame, bool labelled, int64_t threads) {
   const Grid g = make_grid(block_index, meta);
   const Pool P = make_pool(pool);
   TORCH_CHECK(block_coords.scalar_type() == torch::kInt64 && block_coords.is_contiguous(), "block_coords: int64");
@@ -433,16 +493,20 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
   const int64_t C = votes.size(1);
   const double* O = origin_vox.data_ptr<double>();
   const int64_t* kd = keys.data_ptr<int64_t>();
-  const float* vd = votes.data_ptr<float>();
+  TORCH_CHECK(votes.scalar_type() == torch::kInt64, "votes must be int64 (fixed point)");
+  const int64_t* vd = votes.data_ptr<int64_t>();
   const int32_t* hd = hits.data_ptr<int32_t>();
   TORCH_CHECK(P.C == C, "pool and votes disagree on the number of classes");
   const float* pr = params.data_ptr<float>();
   const float psi = pr[0], phi = pr[1], lmin = pr[2], lmax = pr[3], unl = pr[4];
   int64_t* al = alloc.data_ptr<int64_t>();
   const int64_t B3 = int64_t(1) << (3 * g.shift);
-  Allocator A{g.block_index, block_coords.data_ptr<int64_t>(), P, al[0], std::min(al[1], block_coords.size(0)), B3,
-              pr[5]};
-  TORCH_CHECK(A.capacity * B3 <= pool.size(0), "pool below capacity");
+  TORCH_CHECK(visits.scalar_type() == torch::kInt64 && visits.is_contiguous(), "visits must be int64 words");
+  TORCH_CHECK(B3 >= 64, "block size must be at least 4");
+  uint64_t* vis = reinterpret_cast<uint64_t*>(visits.data_ptr<int64_t>());
+  Allocator A{g.block_index, block_coords.data_ptr<int64_t>(), vis, P, al[0], std::min(al[1], block_coords.size(0)),
+              B3, pr[5]};
+  TORCH_CHECK(A.capacity * B3 <= pool.size(0) && A.capacity * B3 / 64 <= visits.numel(), "pool below capacity");
   const int32_t fr = int32_t(frame);
   const int64_t m = keys.size(0);
   int64_t n_hit = 0, n_free = 0, clipped = 0;
@@ -455,10 +519,10 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
       continue;
     }
     const int64_t idx = A.index(g, key[0], key[1], key[2]);
-    if (idx < 0 || *P.stamp(idx) == fr) continue;
+    if (idx < 0 || !claim(vis, idx)) continue;
     int64_t best = -1;
     if (labelled) {
-      float top = 0.0f;
+      int64_t top = 0;
       for (int64_t c = 0; c < C; ++c)
         if (vd[s * C + c] > top) {
           top = vd[s * C + c];
@@ -477,17 +541,29 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
   for (int64_t s = 0; s < m; ++s) {
     double E[3];
     ray_end(O, kd + 3 * s, hd[s] > 0, range_vox, E);
-    segment_keys(O, E, [&](const int64_t* v) {
-      const int64_t idx = A.index(g, v[0], v[1], v[2]);
-      if (idx < 0) return;
-      int32_t* sp = P.stamp(idx);
-      int32_t seen = __atomic_load_n(sp, __ATOMIC_RELAXED);
-      if (seen == fr) return;
-      if (!__atomic_compare_exchange_n(sp, &seen, fr, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) return;
-      float* hv = P.h(idx);
-      for (int64_t c = 0; c < C; ++c) hv[c] = std::min(std::max(hv[c] + phi, lmin), lmax);
-      ++n_free;
+    // per-ray copies the compiler can keep in registers; the block id is looked up once per block
+    const Grid gl = g;
+    float* const data = P.data;
+    const int64_t stride = C + 1, vshift = 3 * gl.shift;
+    int64_t last_cell = -1, base = -1, freed = 0;
+    segment_keys(O, E, [&](int64_t vx, int64_t vy, int64_t vz) {
+      const int64_t c = gl.cell(vx, vy, vz);
+      if (c < 0) return;
+      if (c != last_cell) {
+        last_cell = c;
+        int32_t b = __atomic_load_n(gl.block_index + c, __ATOMIC_ACQUIRE);
+        if (b < 0) b = A.allocate(gl, c);
+        base = b < 0 ? -1 : int64_t(b) << vshift;
+      }
+      if (base < 0) return;
+      const int64_t idx = base + gl.local(vx, vy, vz);
+      if (!claim(vis, idx)) return;
+      float* hv = data + idx * stride;
+      *reinterpret_cast<int32_t*>(hv + C) = fr;
+      for (int64_t k = 0; k < C; ++k) hv[k] = std::min(std::max(hv[k] + phi, lmin), lmax);
+      ++freed;
     });
+    n_free += freed;
   }
   al[0] = A.count;
   auto out = torch::empty({4}, torch::kInt64);
@@ -513,31 +589,26 @@ inline float occupancy_of(const float* hv, int64_t C) {
 template <class Emit>
 inline void cast_one(const Grid& g, const Pool& P, float thr, const double* O, const double* D, double tmax,
                      Emit&& emit) {
-  int64_t cur[3] = {int64_t(std::floor(O[0])), int64_t(std::floor(O[1])), int64_t(std::floor(O[2]))};
-  int step[3];
-  double tm[3], td[3];
-  for (int a = 0; a < 3; ++a) {
-    step[a] = D[a] > 0.0 ? 1 : (D[a] < 0.0 ? -1 : 0);
-    if (step[a] != 0) {
-      const double border = double(cur[a]) + (step[a] > 0 ? 1.0 : 0.0);
-      tm[a] = (border - O[a]) / D[a];
-      td[a] = 1.0 / std::fabs(D[a]);
-    } else {
-      tm[a] = BIG;
-      td[a] = BIG;
-    }
-  }
+  int64_t cx = int64_t(std::floor(O[0])), cy = int64_t(std::floor(O[1])), cz = int64_t(std::floor(O[2]));
+  const int64_t sx = D[0] > 0.0 ? 1 : (D[0] < 0.0 ? -1 : 0);
+  const int64_t sy = D[1] > 0.0 ? 1 : (D[1] < 0.0 ? -1 : 0);
+  const int64_t sz = D[2] > 0.0 ? 1 : (D[2] < 0.0 ? -1 : 0);
+  double tx = BIG, ty = BIG, tz = BIG, ux = BIG, uy = BIG, uz = BIG;
+  if (sx != 0) tx = ((double(cx) + (sx > 0 ? 1.0 : 0.0)) - O[0]) / D[0], ux = 1.0 / std::fabs(D[0]);
+  if (sy != 0) ty = ((double(cy) + (sy > 0 ? 1.0 : 0.0)) - O[1]) / D[1], uy = 1.0 / std::fabs(D[1]);
+  if (sz != 0) tz = ((double(cz) + (sz > 0 ? 1.0 : 0.0)) - O[2]) / D[2], uz = 1.0 / std::fabs(D[2]);
   const int64_t cap = int64_t(3.0 * tmax) + 8;  // guards against a non-finite range
   for (int64_t n = 0; n < cap; ++n) {
-    const int64_t idx = g.index(cur[0], cur[1], cur[2]);
+    const int64_t idx = g.index(cx, cy, cz);
     const bool known = idx >= 0 && *P.stamp(idx) > 0;
     const float L = known ? occupancy_of(P.h(idx), P.C) : 0.0f;
-    emit(cur, known ? idx : int64_t(-1), L);
+    emit(cx, cy, cz, known ? idx : int64_t(-1), L);
     if (known && L >= thr) break;
-    const int dim = argmin3(tm);
-    if (tm[dim] > tmax) break;
-    cur[dim] += step[dim];
-    tm[dim] += td[dim];
+    const bool a01 = tx < ty, a02 = tx < tz, a12 = ty < tz;
+    const bool mx = a01 && a02, my = !a01 && a12, mz = !mx && !my;
+    if ((mx ? tx : (my ? ty : tz)) > tmax) break;
+    cx += mx ? sx : 0, cy += my ? sy : 0, cz += mz ? sz : 0;
+    tx += mx ? ux : 0.0, ty += my ? uy : 0.0, tz += mz ? uz : 0.0;
   }
 }
 
@@ -590,8 +661,8 @@ std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, 
 #pragma omp for schedule(static)
     for (int64_t r = 0; r < R; ++r) {
       const size_t start = buf.size();
-      cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](const int64_t* v, int64_t idx, float L) {
-        buf.push_back(Crossing{{v[0], v[1], v[2]}, idx, L});
+      cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](int64_t x, int64_t y, int64_t z, int64_t idx, float L) {
+        buf.push_back(Crossing{{x, y, z}, idx, L});
       });
       off[r + 1] = int64_t(buf.size() - start);
     }
