@@ -134,6 +134,7 @@ def worker(args: argparse.Namespace) -> dict[str, Any]:
         "add_seconds": adds,
         "gaussians": counts,
         "stats": dict(vars(backbone.stats)),
+        "map_mb": {k: v / 2**20 for k, v in backbone.memory_bytes().items()},
         "peak_rss_mb": _peak_rss_mb(),
         "rss_before_mb": rss_before,
     }
@@ -149,7 +150,7 @@ def _summary(r: dict[str, Any]) -> str:
         f"mean {s.mean():6.2f}  "
         f"p90 {np.percentile(s, 90):6.2f}  add {np.median(r['add_seconds']):5.2f}  "
         f"gaussians {r['gaussians'][-1] / 1e6:6.3f} M  peak RSS {r['peak_rss_mb']:7.0f} MB "
-        f"(+{r['peak_rss_mb'] - r['rss_before_mb']:5.0f} mapping)  "
+        f"(+{r['peak_rss_mb'] - r['rss_before_mb']:5.0f} mapping; map {sum(r['map_mb'].values()):5.0f} MB)  "
         f"x paper {med / paper:5.2f}  x target {med / TARGET_SECONDS:5.2f}"
     )
 

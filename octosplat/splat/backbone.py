@@ -391,6 +391,16 @@ class GaussianBackbone(SplatBackbone):
             means = means[self.semantic_probs().argmax(dim=1) == int(label)]
         return means.double().cpu().numpy()
 
+    def memory_bytes(self) -> dict[str, int]:
+        """Bytes of the map: Gaussian fields, Adam state and keyframes (CPU)."""
+        store = self.store.nbytes()
+        keyframes = sum(
+            t.numel() * t.element_size()
+            for k in self.keyframes
+            for t in (k.rgb, k.depth, k.labels, k.confidence)
+        )
+        return {"gaussians": store["fields"], "adam": store["adam"], "keyframes": keyframes}
+
     def remove_gaussians(self, mask: Tensor) -> int:
         """Remove the Gaussians where ``mask`` [N] is True; returns how many."""
         removed = self.store.remove(mask)

@@ -127,6 +127,8 @@ class BackboneConformance:
         for name in ("loss/color", "loss/depth", "loss/semantic"):
             assert name in stats and math.isfinite(stats[name])
         assert len(backbone.points()) == backbone.num_gaussians
+        memory = backbone.memory_bytes()
+        assert memory["gaussians"] > 0 and memory["keyframes"] > 0
 
     def test_render_shapes_and_ranges(self, frames: list[Frame]) -> None:
         backbone = self.mapped(self.make_backbone(), frames[:1])

@@ -168,6 +168,17 @@ class GaussianStore:
         """One Adam step over every trainable field that has a gradient."""
         self.optimizer.step()
 
+    def nbytes(self) -> dict[str, int]:
+        """Bytes held by the field values and by the Adam state."""
+        fields = sum(t.numel() * t.element_size() for t in self._tensors.values())
+        adam = sum(
+            v.numel() * v.element_size()
+            for state in self.optimizer.state.values()
+            for v in state.values()
+            if torch.is_tensor(v)
+        )
+        return {"fields": fields, "adam": adam}
+
     def gradients_finite(self) -> bool:
         """Whether every existing gradient is finite (no NaN, no inf)."""
         grads = [p.grad for p in (self._tensors[n] for n in self.parameter_names) if p.grad is not None]

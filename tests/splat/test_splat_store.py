@@ -198,3 +198,11 @@ def test_gradient_and_value_checks() -> None:
     with torch.no_grad():
         store["colors"][0, 0] = float("nan")
     assert store.nonfinite_fields() == ["colors"]
+
+
+def test_nbytes_counts_fields_and_adam_state() -> None:
+    store = _store()
+    store.add(_rows(10, 0))
+    assert store.nbytes() == {"fields": 10 * (3 * 4 + 3 * 4 + 8), "adam": 0}
+    _train(store, torch.randn(10, 3), 1)
+    assert store.nbytes()["adam"] >= 2 * 10 * (3 + 3) * 4
