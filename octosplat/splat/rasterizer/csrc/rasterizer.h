@@ -1,4 +1,4 @@
-// Differentiable Gaussian rasterizer, CPU kernel: shared declarations and small inline helpers.
+// Differentiable Gaussian rasterizer, CPU kernel: shared declarations and small inline functions.
 // Portable C++17 + OpenMP (x86_64 and aarch64); vectorised by the compiler, no intrinsics.
 #pragma once
 
@@ -29,7 +29,7 @@ constexpr int64_t kParallelMin = 32768;
 // intrinsics (AVX2/AVX-512 on x86_64, two NEON registers on aarch64, SSE pairs elsewhere).
 constexpr int32_t kLanes = 8;
 #if defined(__GNUC__) && !defined(__clang__)
-// The helpers below are internal (static inline), so the ABI note for 32-byte vectors on targets
+// The functions below are internal (static inline), so the ABI note for 32-byte vectors on targets
 // without AVX does not apply.
 #pragma GCC diagnostic ignored "-Wpsabi"
 #endif
