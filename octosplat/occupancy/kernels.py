@@ -17,6 +17,7 @@ import numpy as np
 from octosplat.core import native
 from octosplat.occupancy import reference
 from octosplat.occupancy.blocks import GridView
+from octosplat.occupancy.frontiers import frontier_mask
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +176,19 @@ class NativeKernels:
         )
         return tuple(t.numpy() for t in out)  # type: ignore[return-value]
 
+    def voxel_states(self, pool: np.ndarray, idx: np.ndarray | None, n: int, threshold: float) -> np.ndarray:
+        """See :func:`octosplat.occupancy.reference.voxel_states`."""
+        import torch
+
+        ids = _empty().long() if idx is None else _t(np.asarray(idx, dtype=np.int64))
+        return self._ext.voxel_states(
+            torch.from_numpy(pool), ids, int(n), float(threshold), self.threads
+        ).numpy()
+
+    def frontier_mask(self, states: np.ndarray) -> np.ndarray:
+        """See :func:`octosplat.occupancy.frontiers.frontier_mask`."""
+        return self._ext.frontier_mask(_t(np.asarray(states, dtype=np.int8)), self.threads).numpy()
+
 
 class ReferenceKernels:
     """The pure-Python twins: slow, obvious, and bit-identical to :class:`NativeKernels`."""
@@ -201,6 +215,12 @@ class ReferenceKernels:
 
     def cast_rays(self, *args) -> CastResult:  # noqa: D102
         return reference.cast_rays(*args)
+
+    def voxel_states(self, pool, idx, n, threshold) -> np.ndarray:  # noqa: D102
+        return reference.voxel_states(pool, idx, n, threshold)
+
+    def frontier_mask(self, states) -> np.ndarray:  # noqa: D102
+        return frontier_mask(states)
 
 
 _WARNED: set[str] = set()

@@ -363,3 +363,20 @@ def _logsumexp32(h: np.ndarray) -> np.float32:
     h = h.astype(np.float32)
     top = h.max()
     return np.float32(top + np.log(np.exp(h - top).sum(dtype=np.float32)))
+
+
+def voxel_states(pool: np.ndarray, idx: np.ndarray | None, n: int, threshold: float) -> np.ndarray:
+    """[N] int8 UNKNOWN / FREE / OCCUPIED of the pool voxels ``idx`` (-1: unknown) or of the first ``n``.
+
+    Occupancy is ``logsumexp`` of the class log-odds in float32, as the kernels compute it.
+    """
+    logodds, stamp = _views(pool)
+    idx = np.arange(n) if idx is None else np.asarray(idx, dtype=np.int64)
+    out = np.full(len(idx), -1, dtype=np.int8)
+    ok = (idx >= 0) & (idx < len(stamp))
+    ok[ok] = stamp[idx[ok]] > 0
+    h = logodds[idx[ok]].astype(np.float32)
+    top = h.max(axis=1, keepdims=True)
+    L = top[:, 0] + np.log(np.exp(h - top).sum(axis=1, dtype=np.float32))
+    out[ok] = np.where(L >= np.float32(threshold), 1, 0)
+    return out

@@ -42,10 +42,10 @@ from octosplat.core.interfaces import (
 from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame, check_rigid
 from octosplat.occupancy.blocks import KEY_LIMIT, BlockGrid
 from octosplat.occupancy.collision import check_points, segments_touch, spheres_touch
-from octosplat.occupancy.frontiers import cluster_centroids, frontier_mask
+from octosplat.occupancy.frontiers import cluster_centroids
 from octosplat.occupancy.inputs import check_depth, check_rays, check_semantics
 from octosplat.occupancy.kernels import get_kernels
-from octosplat.occupancy.sensor_model import SemanticSensorModel, categorical, logit, occupancy_logodds
+from octosplat.occupancy.sensor_model import SemanticSensorModel, categorical, logit
 
 log = logging.getLogger(__name__)
 
@@ -347,12 +347,12 @@ class SemanticVoxelMap(OccupancyMap):
         known[known] = self.grid.stamp[idx[known]] > 0
         return np.where(known, idx, -1)
 
-    def _states_of_index(self, idx: np.ndarray) -> np.ndarray:
-        out = np.full(len(idx), UNKNOWN, dtype=np.int8)
-        known = idx >= 0
-        L = occupancy_logodds(self.grid.logodds[idx[known]])
-        out[known] = np.where(L >= self.model.occupancy_threshold, OCCUPIED, FREE)
-        return out
+    def _states_of_index(self, idx: np.ndarray | None, n: int = 0) -> np.ndarray:
+        """States of pool voxels ``idx`` (-1: unknown), or of the first ``n``; the kernels decide, so
+        queries, ray casts and frontiers all agree on voxels at the threshold."""
+        if idx is not None and len(idx) == 0:
+            return np.zeros(0, dtype=np.int8)
+        return self.kernels.voxel_states(self.grid.pool, idx, n, self.model.occupancy_threshold)
 
     def state_of_keys(self, keys: np.ndarray) -> np.ndarray:
         """[N] int8 UNKNOWN / FREE / OCCUPIED of voxel keys [N, 3]."""
@@ -381,11 +381,9 @@ class SemanticVoxelMap(OccupancyMap):
             n = self.grid.used
             if n == 0:
                 return np.zeros((0, 3))
-            h = self.grid.logodds[:n]
-            mask = (self.grid.stamp[:n] > 0) & (occupancy_logodds(h) >= self.model.occupancy_threshold)
+            sel = np.flatnonzero(self._states_of_index(None, n) == OCCUPIED)
             if label is not None:
-                mask &= np.argmax(h, axis=1) == int(label)
-            sel = np.flatnonzero(mask)
+                sel = sel[np.argmax(self.grid.logodds[sel], axis=1) == int(label)]
             return self._pool_centres(sel)
 
     def _pool_centres(self, sel: np.ndarray) -> np.ndarray:
@@ -404,9 +402,7 @@ class SemanticVoxelMap(OccupancyMap):
             gx, gy, gz = g.block_index.shape
             blocks = np.full((gx, gy, gz, B, B, B), UNKNOWN, dtype=np.int8)
             if g.num_blocks:
-                idx = np.arange(g.used, dtype=np.int64)
-                idx[g.stamp[: g.used] <= 0] = -1
-                st = self._states_of_index(idx).reshape(-1, B, B, B)
+                st = self._states_of_index(None, g.used).reshape(-1, B, B, B)
                 rel = g.block_coords[: g.count] - g.origin
                 blocks[rel[:, 0], rel[:, 1], rel[:, 2]] = st
             dense = blocks.transpose(0, 3, 1, 4, 2, 5).reshape(gx * B, gy * B, gz * B)
@@ -417,7 +413,7 @@ class SemanticVoxelMap(OccupancyMap):
         states, lo = self.dense_states()
         if states.size == 0:
             return np.zeros((0, 3))
-        keys = np.argwhere(frontier_mask(states)) + lo
+        keys = np.argwhere(self.kernels.frontier_mask(states)) + lo
         return (keys + 0.5) * self.resolution
 
     def frontiers(self) -> np.ndarray:
@@ -470,11 +466,9 @@ class SemanticVoxelMap(OccupancyMap):
     def counts(self) -> dict[str, int]:
         """Numbers of known free and occupied voxels and of allocated blocks."""
         with self._lock:
-            n = self.grid.used
-            known = self.grid.stamp[:n] > 0
-            L = occupancy_logodds(self.grid.logodds[:n][known])
-            occ = int((L >= self.model.occupancy_threshold).sum())
-            return {"free": int(known.sum()) - occ, "occupied": occ, "blocks": self.grid.num_blocks}
+            st = self._states_of_index(None, self.grid.used)
+            occ, free = int((st == OCCUPIED).sum()), int((st == FREE).sum())
+            return {"free": free, "occupied": occ, "blocks": self.grid.num_blocks}
 
     def memory_bytes(self) -> int:
         """Bytes held by the storage."""

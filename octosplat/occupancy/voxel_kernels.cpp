@@ -709,6 +709,80 @@ std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, 
   return {offsets, centres, state, pocc, probs};
 }
 
+// UNKNOWN / FREE / OCCUPIED (-1 / 0 / 1) of pool voxels: those listed in idx (int64, -1: unknown), or the
+// first n when idx is empty. A voxel never stamped is unknown.
+torch::Tensor voxel_states(torch::Tensor pool, torch::Tensor idx, int64_t n, double threshold, int64_t threads) {
+  const Pool P = make_pool(pool);
+  const bool listed = idx.numel() > 0;
+  const int64_t* id = listed ? idx.data_ptr<int64_t>() : nullptr;
+  if (listed) n = idx.numel();
+  TORCH_CHECK(listed || (n >= 0 && n <= pool.size(0)), "n exceeds the pool");
+  auto out = torch::empty({n}, torch::kInt8);
+  int8_t* od = out.data_ptr<int8_t>();
+  const float thr = float(threshold);
+  const int64_t size = pool.size(0);
+#pragma omp parallel for num_threads(threads) schedule(static) if (n > 65536)
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t v = listed ? id[i] : i;
+    if (v < 0 || v >= size || *P.stamp(v) <= 0) {
+      od[i] = -1;
+      continue;
+    }
+    od[i] = occupancy_of(P.h(v), P.C) >= thr ? int8_t(1) : int8_t(0);
+  }
+  return out;
+}
+
+// Frontier voxels of a dense state volume [X, Y, Z] (int8, -1 / 0 / 1; outside counts as unknown): free
+// voxels with an occupied and an unknown voxel among their 26 neighbours. Separable 3x3x3 dilations of the
+// occupied (bit 0) and unknown (bit 1) masks: along z within rows, then along y and x on whole rows.
+torch::Tensor frontier_mask(torch::Tensor states, int64_t threads) {
+  TORCH_CHECK(states.dim() == 3 && states.scalar_type() == torch::kInt8 && states.is_contiguous(),
+              "states must be contiguous int8 [X, Y, Z]");
+  const int64_t X = states.size(0), Y = states.size(1), Z = states.size(2);
+  const int8_t* s = states.data_ptr<int8_t>();
+  std::vector<uint8_t> a(X * Y * Z), b(X * Y * Z);
+  const uint8_t OUT = 2;  // outside the volume: unknown
+#pragma omp parallel for num_threads(threads) schedule(static) if (X * Y * Z > (int64_t(1) << 22))
+  for (int64_t x = 0; x < X; ++x) {
+    for (int64_t y = 0; y < Y; ++y) {
+      const int8_t* row = s + (x * Y + y) * Z;
+      uint8_t* out = b.data() + (x * Y + y) * Z;
+      for (int64_t z = 0; z < Z; ++z) {
+        auto m = [&](int64_t k) -> uint8_t {
+          return k < 0 || k >= Z ? OUT : uint8_t((row[k] == 1 ? 1 : 0) | (row[k] == -1 ? 2 : 0));
+        };
+        out[z] = uint8_t(m(z - 1) | m(z) | m(z + 1));
+      }
+    }
+  }
+#pragma omp parallel for num_threads(threads) schedule(static) if (X * Y * Z > (int64_t(1) << 22))
+  for (int64_t x = 0; x < X; ++x) {
+    for (int64_t y = 0; y < Y; ++y) {
+      const uint8_t* c = b.data() + (x * Y + y) * Z;
+      const uint8_t* lo = y > 0 ? c - Z : nullptr;
+      const uint8_t* hi = y + 1 < Y ? c + Z : nullptr;
+      uint8_t* out = a.data() + (x * Y + y) * Z;
+      for (int64_t z = 0; z < Z; ++z) out[z] = uint8_t(c[z] | (lo ? lo[z] : OUT) | (hi ? hi[z] : OUT));
+    }
+  }
+  auto result = torch::empty({X, Y, Z}, torch::kBool);
+  bool* od = result.data_ptr<bool>();
+  const int64_t plane = Y * Z;
+#pragma omp parallel for num_threads(threads) schedule(static) if (X * Y * Z > (int64_t(1) << 22))
+  for (int64_t x = 0; x < X; ++x) {
+    const uint8_t* c = a.data() + x * plane;
+    const uint8_t* lo = x > 0 ? c - plane : nullptr;
+    const uint8_t* hi = x + 1 < X ? c + plane : nullptr;
+    const int8_t* st = s + x * plane;
+    for (int64_t i = 0; i < plane; ++i) {
+      const uint8_t v = uint8_t(c[i] | (lo ? lo[i] : OUT) | (hi ? hi[i] : OUT));
+      od[x * plane + i] = st[i] == 0 && v == 3;
+    }
+  }
+  return result;
+}
+
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC pop_options
 #endif
@@ -720,4 +794,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("frame_ends_points", &frame_ends_points, "End voxels of a world point cloud", release());
   m.def("apply_frame", &apply_frame, "Apply a frame's hits and free space", release());
   m.def("cast_rays", &cast_rays, "Cast rays through the map", release());
+  m.def("voxel_states", &voxel_states, "States of the pool's voxels", release());
+  m.def("frontier_mask", &frontier_mask, "Frontier voxels of a dense state volume", release());
 }

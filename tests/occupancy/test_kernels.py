@@ -115,3 +115,26 @@ def test_ray_casts_are_identical():
     np.testing.assert_array_equal(a.state, b.state)
     np.testing.assert_allclose(a.p_occ, b.p_occ, atol=1e-6)
     np.testing.assert_allclose(a.class_probs, b.class_probs, atol=1e-6)
+
+
+def test_state_and_frontier_kernels_match_their_references():
+    rng = np.random.default_rng(5)
+    native, ref = pair(resolution=0.04)
+    K = pinhole(40, 30)
+    for _ in range(2):
+        depth, T, labels, conf = random_frame(rng)
+        native.integrate_depth(depth, K, T, labels, conf)
+    pool, n = native.grid.pool, native.grid.used
+    idx = rng.integers(-1, n, 500)
+    for args in ((pool, idx, 0), (pool, None, n)):
+        np.testing.assert_array_equal(
+            native.kernels.voxel_states(*args, 0.0), ref.kernels.voxel_states(*args, 0.0)
+        )
+    states, _ = native.dense_states()
+    assert (states == 1).any() and (states == 0).any() and (states == -1).any()
+    for volume in (
+        states,
+        rng.choice([-1, 0, 1], size=(5, 6, 7)).astype(np.int8),
+        np.zeros((1, 1, 2), np.int8),
+    ):
+        np.testing.assert_array_equal(native.kernels.frontier_mask(volume), ref.kernels.frontier_mask(volume))
