@@ -126,11 +126,11 @@ def candidates(centre: np.ndarray, n: int = 20, radius: float = 0.4) -> list[Vie
     return out
 
 
-def bench_scoring(frames, repeats: int, threads: int) -> dict[str, float]:
-    """Median milliseconds (wall and CPU) to score 20 candidates with UVC, OSAMCEP and both, at 0.05 m."""
+def bench_scoring(frames, repeats: int, threads: int, resolution: float = 0.05) -> dict[str, float]:
+    """Median milliseconds (wall and CPU) to score 20 candidates with UVC, OSAMCEP and both."""
     from octosplat.gains import OSAMCEP, UVC
 
-    m = SemanticVoxelMap(SemanticVoxelConfig(resolution=0.05, num_threads=threads))
+    m = SemanticVoxelMap(SemanticVoxelConfig(resolution=resolution, num_threads=threads))
     for f in frames:
         m.integrate(f)
     targets = [fruit_target(m)]
@@ -179,10 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         rays = f"{r['rays_wall']:8.1f} ({r['rays_cpu']:5.1f})"
         gain = f"{r[best + '_wall'] / r['ours_wall']:6.1f}x ({r[best + '_cpu'] / r['ours_cpu']:5.1f}x)"
         print(f"{res:5.2f} {ours} {disc} {rays} {gain}  {r['memory_mb']:.1f} MB, {r['voxels']:.0f} voxels")
-    s = bench_scoring(frames, max(args.repeats, 5), args.threads)
-    print("score 20 candidates at 0.05 m: median ms, wall (cpu); goal <= 100 for both")
-    parts = [f"{k} {s[k + '_wall']:.1f} ({s[k + '_cpu']:.1f})" for k in ("uvc", "osamcep", "both")]
-    print("  " + "   ".join(parts))
+    print("score 20 candidates: median ms, wall (cpu); goal <= 100 for both at 0.05 m")
+    for res in (0.05, 0.01):
+        s = bench_scoring(frames, max(args.repeats, 5), args.threads, res)
+        parts = [f"{k} {s[k + '_wall']:.1f} ({s[k + '_cpu']:.1f})" for k in ("uvc", "osamcep", "both")]
+        print(f"  {res:.2f} m: " + "   ".join(parts))
     return 0
 
 

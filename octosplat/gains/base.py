@@ -39,7 +39,7 @@ class RayGainConfig(PluginConfig):
         1.5, gt=0, description="Rays per voxel edge at the reference depth: spacing = resolution / this."
     )
     min_rays: int = Field(8, ge=1, description="Fewest rays along each image axis.")
-    max_rays: int = Field(64, ge=1, description="Most rays along each image axis.")
+    max_rays: int = Field(32, ge=1, description="Most rays along each image axis.")
     weighting: Literal["volume", "ray"] = Field(
         "volume",
         description="volume: each crossing counts the voxels its ray's solid angle covers there, so scores "

@@ -5,7 +5,9 @@ them), and answers states, class distributions, frontiers, ray runs and collisio
 model and the choices made against the reference code are documented in
 :mod:`octosplat.occupancy.sensor_model`; rays follow OctoMap's discretised insertion.
 
-One frame is integrated exactly as OctoMap's discretised ``insertPointCloud`` does. Valid depth
+One frame is integrated as OctoMap's discretised ``insertPointCloud`` does (in double precision,
+where OctoMap rounds points to float32; its labels agree with OctoMap's on >= 99% of the voxels
+either observes, tests/occupancy/test_octomap.py). Valid depth
 pixels (finite, > 0) are back-projected and reduced to the voxels they fall in. A voxel whose
 centre lies within ``max_range`` (Euclidean, from the camera centre) is a hit, and its ray runs to
 its centre; the ray towards a farther voxel's centre is cut at ``max_range`` and carves free
