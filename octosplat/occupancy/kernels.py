@@ -24,8 +24,9 @@ log = logging.getLogger(__name__)
 KERNEL_NAME = "octosplat_voxels"
 SOURCES = [Path(__file__).with_name("voxel_kernels.cpp")]
 
-EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-"""keys [M, 3] int64, votes [M, C] int64, hits [M] int32, stats [9] int64 (valid, rejected, beyond, box)."""
+EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""keys [M, 3] int64, votes [M, C] int64, hits [M] int32, stats [9] int64 (valid, rejected, beyond, box),
+starts [M] float64 (fraction of each ray's length its walk starts at)."""
 
 CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """offsets [R + 1] int64, centres [V, 3], state [V] int8, p_occ [V], class distribution [V, 1 + C]."""
@@ -72,6 +73,7 @@ class NativeKernels:
         inv_res: float,
         max_range: float,
         num_classes: int,
+        shared_start: float,
     ) -> EndVoxels:
         """See :func:`octosplat.occupancy.reference.frame_ends_depth`."""
         out = self._ext.frame_ends_depth(
@@ -83,6 +85,7 @@ class NativeKernels:
             float(inv_res),
             float(max_range),
             int(num_classes),
+            float(shared_start),
             self.threads,
         )
         return tuple(t.numpy() for t in out)  # type: ignore[return-value]
@@ -96,6 +99,7 @@ class NativeKernels:
         inv_res: float,
         max_range: float,
         num_classes: int,
+        shared_start: float,
     ) -> EndVoxels:
         """See :func:`octosplat.occupancy.reference.frame_ends_points`."""
         out = self._ext.frame_ends_points(
@@ -106,6 +110,7 @@ class NativeKernels:
             float(inv_res),
             float(max_range),
             int(num_classes),
+            float(shared_start),
             self.threads,
         )
         return tuple(t.numpy() for t in out)  # type: ignore[return-value]
@@ -116,6 +121,7 @@ class NativeKernels:
         keys: np.ndarray,
         votes: np.ndarray,
         hits: np.ndarray,
+        starts: np.ndarray,
         range_vox: float,
         grid: GridView,
         block_coords: np.ndarray,
@@ -134,6 +140,7 @@ class NativeKernels:
             _t(keys),
             _t(votes),
             _t(hits),
+            _t(starts),
             float(range_vox),
             torch.from_numpy(grid.block_index),
             _t(grid.meta),
@@ -195,20 +202,13 @@ class ReferenceKernels:
 
     name = "reference"
 
-    def frame_ends_depth(self, depth, labels, conf, K, T, inv_res, max_range, num_classes) -> EndVoxels:  # noqa: D102
+    def frame_ends_depth(self, depth, labels, conf, K, T, *args) -> EndVoxels:  # noqa: D102
         return reference.frame_ends_depth(
-            depth,
-            labels,
-            conf,
-            np.asarray(K, dtype=np.float64),
-            np.asarray(T),
-            inv_res,
-            max_range,
-            num_classes,
+            depth, labels, conf, np.asarray(K, dtype=np.float64), np.asarray(T), *args
         )
 
-    def frame_ends_points(self, points, origin, labels, conf, inv_res, max_range, num_classes) -> EndVoxels:  # noqa: D102
-        return reference.frame_ends_points(points, origin, labels, conf, inv_res, max_range, num_classes)
+    def frame_ends_points(self, *args) -> EndVoxels:  # noqa: D102
+        return reference.frame_ends_points(*args)
 
     def apply_frame(self, *args) -> np.ndarray:  # noqa: D102
         return reference.apply_frame(*args)

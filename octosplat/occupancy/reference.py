@@ -75,7 +75,8 @@ def _collect(
     labels: np.ndarray | None,
     conf: np.ndarray | None,
     num_classes: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    shared_start: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     R = max_range * inv_res
     keys: dict[tuple[int, int, int], int] = {}
     out_keys: list[tuple[int, int, int]] = []
@@ -117,10 +118,17 @@ def _collect(
     lo = [math.floor(O[a]) for a in range(3)]
     hi = list(lo)
     Ot = (float(O[0]), float(O[1]), float(O[2]))
+    starts = np.zeros(m)
+    seen_ends: set[tuple[int, int, int]] = set()
     for s, key in enumerate(out_keys):
         E = ray_end(Ot, key, hits[s] > 0, R)
+        e = (math.floor(E[0]), math.floor(E[1]), math.floor(E[2]))
         for a in range(3):
-            lo[a], hi[a] = min(lo[a], math.floor(E[a])), max(hi[a], math.floor(E[a]))
+            lo[a], hi[a] = min(lo[a], e[a]), max(hi[a], e[a])
+        if shared_start > 0.0 and hits[s] <= 0:
+            if e in seen_ends:
+                starts[s] = shared_start
+            seen_ends.add(e)
     stats = np.array(
         [n_valid, len(p) - n_valid, n_beyond, *(v - 1 for v in lo), *(v + 2 for v in hi)], dtype=np.int64
     )
@@ -129,6 +137,7 @@ def _collect(
         np.array(votes, dtype=np.int64).reshape(m, num_classes),
         np.array(hits, dtype=np.int32),
         stats,
+        starts,
     )
 
 
@@ -141,7 +150,8 @@ def frame_ends_depth(
     inv_res: float,
     max_range: float,
     num_classes: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    shared_start: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Unique end voxels of a depth image and their label votes (twin of ``frame_ends_depth``).
 
     Args:
@@ -153,11 +163,14 @@ def frame_ends_depth(
         inv_res: 1 / resolution, 1/m.
         max_range: hits only within this Euclidean range, metres.
         num_classes: C.
+        shared_start: a ray cut at max range that ends in the voxel of an earlier such ray is
+            walked from this fraction of its length (0: every ray whole).
 
     Returns:
         keys [M, 3] int64 end voxels in first-seen pixel order, votes [M, C] int64 (confidence sums in
         units of 2^-16), hits [M] int32 (points within range in each voxel), stats [9] int64 (valid,
-        rejected, beyond range, then the voxel box [lo, hi) holding every ray, with a margin).
+        rejected, beyond range, then the voxel box [lo, hi) holding every ray, with a margin) and
+        starts [M] float64 (the fraction of each ray its walk starts at).
     """
     H, W = depth.shape
     z32 = depth.reshape(-1)
@@ -171,7 +184,7 @@ def frame_ends_depth(
     p = np.stack([o[a] + ((T[a, 0] * x + T[a, 1] * y) + T[a, 2] * z) for a in range(3)], axis=1)
     lab = None if labels is None else labels.reshape(-1)
     cf = None if conf is None else conf.reshape(-1)
-    return _collect(p, valid, o * inv_res, inv_res, max_range, lab, cf, num_classes)
+    return _collect(p, valid, o * inv_res, inv_res, max_range, lab, cf, num_classes, shared_start)
 
 
 def frame_ends_points(
@@ -182,10 +195,13 @@ def frame_ends_points(
     inv_res: float,
     max_range: float,
     num_classes: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    shared_start: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Like :func:`frame_ends_depth` for world points [N, 3] float64 seen from ``origin`` [3]."""
     valid = np.isfinite(points).all(axis=1)
-    return _collect(points, valid, origin * inv_res, inv_res, max_range, labels, conf, num_classes)
+    return _collect(
+        points, valid, origin * inv_res, inv_res, max_range, labels, conf, num_classes, shared_start
+    )
 
 
 def _views(pool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +242,7 @@ def apply_frame(
     keys: np.ndarray,
     votes: np.ndarray,
     hits: np.ndarray,
+    starts: np.ndarray,
     range_vox: float,
     grid: GridView,
     block_coords: np.ndarray,
@@ -244,6 +261,7 @@ def apply_frame(
     Args:
         origin_vox: [3] ray origin, voxel units.
         keys: [M, 3] end voxels; hits: [M] points within range in each (0: the ray stops at range).
+        starts: [M] fraction of each ray's length at which its walk starts.
         range_vox: max_range in voxels.
         grid: the grid view (its block_index is edited in place).
         block_coords: [capacity, 3] int64, written for new blocks.
@@ -285,7 +303,10 @@ def apply_frame(
     O = (float(origin_vox[0]), float(origin_vox[1]), float(origin_vox[2]))
     for s in range(len(keys)):
         end = (int(keys[s, 0]), int(keys[s, 1]), int(keys[s, 2]))
-        for v in segment_keys(O, ray_end(O, end, hits[s] > 0, range_vox)):
+        E = ray_end(O, end, hits[s] > 0, range_vox)
+        f = float(starts[s])
+        S = tuple(O[a] + (E[a] - O[a]) * f for a in range(3)) if f > 0.0 else O
+        for v in segment_keys(S, E):
             idx = A.index(v)
             if idx < 0 or stamp[idx] == fr:
                 continue

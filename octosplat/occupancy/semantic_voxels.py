@@ -89,6 +89,13 @@ class SemanticVoxelConfig(PluginConfig):
     max_extent: float = Field(
         50.0, gt=0, description="Largest size (m) the map grows to per axis; beyond it points are clipped."
     )
+    shared_ray_start: float = Field(
+        0.5,
+        ge=0,
+        lt=1,
+        description="A ray cut at max_range that ends in the voxel of an earlier one is walked only from "
+        "this fraction of its length on (the earlier ray covers the inner part); 0: all whole, as OctoMap.",
+    )
     block_size: Literal[4, 8, 16, 32] = Field(8, description="Voxels per block edge of the sparse storage.")
     frontier_cluster_size: float = Field(
         0.2, gt=0, description="Cell edge (m) of the voxel grid that groups frontier voxels into centroids."
@@ -211,6 +218,7 @@ class SemanticVoxelMap(OccupancyMap):
                 self.inv_res,
                 self.config.max_range,
                 self.num_classes,
+                self.config.shared_ray_start,
             )
             return self._apply(ends, T[:3, 3], labels is not None, t0)
 
@@ -245,6 +253,7 @@ class SemanticVoxelMap(OccupancyMap):
                 self.inv_res,
                 self.config.max_range,
                 self.num_classes,
+                self.config.shared_ray_start,
             )
             return self._apply(ends, o, labels is not None, t0)
 
@@ -259,7 +268,7 @@ class SemanticVoxelMap(OccupancyMap):
         return IntegrationStats(points=0, clipped=n_points, seconds=time.perf_counter() - t0)
 
     def _apply(self, ends: tuple, origin: np.ndarray, labelled: bool, t0: float) -> IntegrationStats:
-        keys, votes, hits, counts = ends
+        keys, votes, hits, counts, starts = ends
         stats = IntegrationStats(
             points=int(counts[0]), rejected_depth=int(counts[1]), out_of_range=int(counts[2])
         )
@@ -283,6 +292,7 @@ class SemanticVoxelMap(OccupancyMap):
                         keys,
                         votes,
                         hits,
+                        starts,
                         R,
                         g.view(*box),
                         g.block_coords,

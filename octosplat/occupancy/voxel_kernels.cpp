@@ -340,7 +340,8 @@ struct Stripe {
 // order, which yields the same slots, in the same (first-appearance) order, as one serial pass. Also
 // returns the voxel box [lo, hi) that holds every ray of the frame (plus a one-voxel margin).
 std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labels, const float* conf,
-                                        int64_t C, const double* O, double R, int64_t threads) {
+                                        int64_t C, const double* O, double R, double shared_start,
+                                        int64_t threads) {
   const int64_t n = pk.n;
   const int T = int(std::max<int64_t>(1, std::min<int64_t>(threads, n / 50000)));
   std::vector<Stripe> stripes(T);
@@ -376,18 +377,27 @@ std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labe
   auto votes_t = torch::zeros({m, C}, torch::kInt64);
   auto hits_t = torch::empty({m}, torch::kInt32);
   auto stats_t = torch::empty({9}, torch::kInt64);
+  auto start_t = torch::zeros({m}, torch::kFloat64);
   int64_t* kd = keys_t.data_ptr<int64_t>();
   int64_t* st = stats_t.data_ptr<int64_t>();
+  double* start = start_t.data_ptr<double>();
   for (int a = 0; a < 3; ++a) st[3 + a] = st[6 + a] = int64_t(std::floor(O[a]));
+  KeyTable ends(shared_start > 0.0 ? m : 0);
   for (int64_t s = 0; s < m; ++s) {
     int64_t* key = kd + 3 * s;
     unpack_key(merged.keys[s], key);
     double E[3];
     ray_end(O, key, merged.hits[s] > 0, R, E);
+    int64_t e[3];
     for (int a = 0; a < 3; ++a) {
-      const int64_t e = int64_t(std::floor(E[a]));
-      st[3 + a] = std::min(st[3 + a], e);
-      st[6 + a] = std::max(st[6 + a], e);
+      e[a] = int64_t(std::floor(E[a]));
+      st[3 + a] = std::min(st[3 + a], e[a]);
+      st[6 + a] = std::max(st[6 + a], e[a]);
+    }
+    if (shared_start > 0.0 && merged.hits[s] <= 0) {
+      bool first = false;
+      ends.find_or_insert(pack_key(e[0], e[1], e[2]), 0, &first);
+      if (!first) start[s] = shared_start;
     }
   }
   for (int a = 0; a < 3; ++a) st[3 + a] -= 1, st[6 + a] += 2;
@@ -398,7 +408,7 @@ std::vector<torch::Tensor> collect_ends(const PointKeys& pk, const int64_t* labe
   st[0] = valid;
   st[1] = n - valid;
   st[2] = beyond;
-  return {keys_t, votes_t, hits_t, stats_t};
+  return {keys_t, votes_t, hits_t, stats_t, start_t};
 }
 
 const int64_t* optional_labels(const torch::Tensor& t, int64_t n) {
@@ -418,7 +428,7 @@ const float* optional_conf(const torch::Tensor& t, int64_t n) {
 // End voxels of a depth image: T [16] row-major T_world_cam, K [4] = fx, fy, cx, cy.
 std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor labels, torch::Tensor conf,
                                             torch::Tensor K, torch::Tensor T, double inv_res, double max_range,
-                                            int64_t num_classes, int64_t threads) {
+                                            int64_t num_classes, double shared_start, int64_t threads) {
   TORCH_CHECK(depth.dim() == 2 && depth.scalar_type() == torch::kFloat32 && depth.is_contiguous(),
               "depth must be contiguous float32 [H, W]");
   TORCH_CHECK(K.numel() == 4 && K.scalar_type() == torch::kFloat64, "K must be float64 [4]");
@@ -450,13 +460,13 @@ std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor l
       pk.kind[idx] = classify(p, O, inv_res, R, &pk.packed[idx]);
     }
   }
-  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, threads);
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, shared_start, threads);
 }
 
 // End voxels of a world point cloud [N, 3] seen from `origin` [3].
 std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor origin, torch::Tensor labels,
                                              torch::Tensor conf, double inv_res, double max_range,
-                                             int64_t num_classes, int64_t threads) {
+                                             int64_t num_classes, double shared_start, int64_t threads) {
   TORCH_CHECK(points.dim() == 2 && points.size(1) == 3 && points.scalar_type() == torch::kFloat64 &&
                   points.is_contiguous(),
               "points must be contiguous float64 [N, 3]");
@@ -471,11 +481,12 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
   for (int64_t idx = 0; idx < n; ++idx) {
     pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R, &pk.packed[idx]);
   }
-  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, threads);
+  return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, shared_start, threads);
 }
 
 // Apply one frame: hits first (class = argmax of votes, or unlabelled), then free space along every ray
-// (ray_end(); range_vox is max_range in voxels), each voxel at most once. A visit bitmap (one bit per voxel,
+// (ray_end(); range_vox is max_range in voxels; a ray is walked from the fraction starts[s] of its length),
+// each voxel at most once. A visit bitmap (one bit per voxel,
 // cleared by the caller before a frame) records the voxels updated in this frame; it stays small enough to
 // live in cache, so the many repeated visits near the camera do not touch the voxels themselves. A second
 // call with the same bitmap after an overflow completes the frame without counting anything twice.
@@ -483,7 +494,7 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
 // params: psi, phi, l_min, l_max, unlabelled increment, prior. Returns int64 [4]: voxels hit, voxels
 // freed, hit points clipped, 1 if the pool ran out of capacity (call again after growing it).
 torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::Tensor votes, torch::Tensor hits,
-                          double range_vox, torch::Tensor block_index, torch::Tensor meta, torch::Tensor block_coords,
+                          torch::Tensor starts, double range_vox, torch::Tensor block_index, torch::Tensor meta, torch::Tensor block_coords,
                           torch::Tensor alloc, torch::Tensor pool, torch::Tensor visits, torch::Tensor params,
                           int64_t frame, bool labelled, int64_t threads) {
   const Grid g = make_grid(block_index, meta);
@@ -496,6 +507,8 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
   TORCH_CHECK(votes.scalar_type() == torch::kInt64, "votes must be int64 (fixed point)");
   const int64_t* vd = votes.data_ptr<int64_t>();
   const int32_t* hd = hits.data_ptr<int32_t>();
+  TORCH_CHECK(starts.scalar_type() == torch::kFloat64 && starts.numel() == keys.size(0), "starts: float64 [M]");
+  const double* sd = starts.data_ptr<double>();
   TORCH_CHECK(P.C == C, "pool and votes disagree on the number of classes");
   const float* pr = params.data_ptr<float>();
   const float psi = pr[0], phi = pr[1], lmin = pr[2], lmax = pr[3], unl = pr[4];
@@ -539,14 +552,15 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
   }
 #pragma omp parallel for num_threads(threads) schedule(dynamic, 16) reduction(+ : n_free) if (m > 256)
   for (int64_t s = 0; s < m; ++s) {
-    double E[3];
+    double E[3], S[3];
     ray_end(O, kd + 3 * s, hd[s] > 0, range_vox, E);
+    for (int a = 0; a < 3; ++a) S[a] = sd[s] > 0.0 ? O[a] + (E[a] - O[a]) * sd[s] : O[a];
     // per-ray copies the compiler can keep in registers; the block id is looked up once per block
     const Grid gl = g;
     float* const data = P.data;
     const int64_t stride = C + 1, vshift = 3 * gl.shift;
     int64_t last_cell = -1, base = -1, freed = 0;
-    segment_keys(O, E, [&](int64_t vx, int64_t vy, int64_t vz) {
+    segment_keys(S, E, [&](int64_t vx, int64_t vy, int64_t vz) {
       const int64_t c = gl.cell(vx, vy, vz);
       if (c < 0) return;
       if (c != last_cell) {

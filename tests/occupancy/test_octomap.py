@@ -23,9 +23,9 @@ def sim_frames():
     return greenhouse_frames(6)
 
 
-def agreement(frames, resolution):
+def agreement(frames, resolution, **options):
     """Fraction of voxels observed by either map whose UNKNOWN/FREE/OCCUPIED labels agree."""
-    cfg = SemanticVoxelConfig(resolution=resolution)
+    cfg = SemanticVoxelConfig(resolution=resolution, **options)
     ours = SemanticVoxelMap(cfg)
     ref = OctoMapOccupancy(OctoMapConfig.matched_to(cfg))
     for f in frames:
@@ -60,6 +60,11 @@ def test_labels_agree_with_octomap_on_plant_row_scans(row_frames, resolution):
 def test_labels_agree_with_octomap_on_the_simulated_greenhouse(sim_frames, resolution):
     frac, _, _ = agreement(sim_frames, resolution)
     assert frac >= 0.99
+
+
+def test_walking_every_ray_whole_gives_octomaps_free_space(sim_frames):
+    frac, _, _ = agreement(sim_frames, 0.05, shared_ray_start=0.0)
+    assert frac >= 0.999
 
 
 @pytest.mark.slow
