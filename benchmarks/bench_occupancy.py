@@ -97,6 +97,12 @@ def bench_integration(frames, resolution: float, repeats: int, threads: int) -> 
                 with Timer(*t[key]):
                     tree.insertPointCloud(pts, origin, max_range=1.0, discretize=disc)
     out = {f"{k}_{w}": ms(v[i]) for k, v in t.items() for i, w in enumerate(("wall", "cpu"))}
+    # per frame, the fastest of the repeats (times are stored frame after frame, repeat after repeat)
+    n = len(frames)
+    per_frame = {k: np.array(v[0]).reshape(-1, n).min(axis=0) for k, v in t.items()}
+    out.update({f"{k}_best": 1e3 * float(np.median(v)) for k, v in per_frame.items()})
+    fastest_om = np.minimum(per_frame["disc"], per_frame["rays"])
+    out["best_ratio"] = float(np.median(fastest_om / per_frame["ours"]))
     out["memory_mb"] = m.memory_bytes() / 1e6
     out["voxels"] = float(sum(m.counts()[k] for k in ("free", "occupied")))
     return out
@@ -169,15 +175,19 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"scene {args.scene}, {args.frames} frames x {args.repeats} repeats, threads {args.threads or 'all'}"
     )
-    print("integrate one 640x480 frame: median ms per frame, wall (cpu)")
-    print(f"{'res':>5} {'ours':>15} {'octomap discr.':>16} {'octomap rays':>16} {'speed-up':>16}  memory")
+    print(
+        "integrate one 640x480 frame: median ms per frame, wall (cpu) [each frame's fastest repeat, median]"
+    )
+    print(f"{'res':>5} {'ours':>23} {'octomap discr.':>24} {'octomap rays':>24} {'speed-up':>24}  memory")
     for res in (0.05, 0.01):
         r = bench_integration(frames, res, args.repeats, args.threads)
         best = "disc" if r["disc_wall"] <= r["rays_wall"] else "rays"
-        ours = f"{r['ours_wall']:7.1f} ({r['ours_cpu']:5.1f})"
-        disc = f"{r['disc_wall']:8.1f} ({r['disc_cpu']:5.1f})"
-        rays = f"{r['rays_wall']:8.1f} ({r['rays_cpu']:5.1f})"
-        gain = f"{r[best + '_wall'] / r['ours_wall']:6.1f}x ({r[best + '_cpu'] / r['ours_cpu']:5.1f}x)"
+        ours = f"{r['ours_wall']:7.1f} ({r['ours_cpu']:5.1f}) [{r['ours_best']:5.1f}]"
+        disc = f"{r['disc_wall']:8.1f} ({r['disc_cpu']:5.1f}) [{r['disc_best']:5.1f}]"
+        rays = f"{r['rays_wall']:8.1f} ({r['rays_cpu']:5.1f}) [{r['rays_best']:5.1f}]"
+        fast = r["best_ratio"]
+        wall, cpu = r[best + "_wall"] / r["ours_wall"], r[best + "_cpu"] / r["ours_cpu"]
+        gain = f"{wall:6.1f}x ({cpu:5.1f}x) [{fast:4.1f}x]"
         print(f"{res:5.2f} {ours} {disc} {rays} {gain}  {r['memory_mb']:.1f} MB, {r['voxels']:.0f} voxels")
     print("score 20 candidates: median ms, wall (cpu); goal <= 100 for both at 0.05 m")
     for res in (0.05, 0.01):

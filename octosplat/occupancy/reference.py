@@ -1,8 +1,9 @@
 """Slow, obvious pure-Python twins of the compiled voxel kernels (voxel_kernels.cpp).
 
-Each function computes exactly what its compiled twin computes, in the same order and the same
-floating-point operations, so tests can compare them bit for bit. They also serve as the fallback
-where no C++ compiler is available. Not for production sizes: loops run per ray and per voxel.
+Each function computes what its compiled twin computes, in the same order and with the same
+floating-point operations: map contents, end voxels and ray voxel sequences match bit for bit
+(tests/occupancy/test_kernels.py), probabilities to rounding. They are also the fallback where no
+C++ compiler is available. Not for production sizes: loops run per ray and per voxel.
 """
 
 from __future__ import annotations

@@ -280,12 +280,26 @@ inline int8_t classify(const double* p, const double* O, double inv_res, double 
 }
 
 // Per-point classification of a frame, filled in parallel by the callers.
+// The buffers live on between calls (per calling thread), so a frame does not pay fresh page faults.
 struct PointKeys {
   std::unique_ptr<int64_t[]> packed;
   std::unique_ptr<int8_t[]> kind;
-  int64_t n;
-  explicit PointKeys(int64_t count) : packed(new int64_t[count]), kind(new int8_t[count]), n(count) {}
+  int64_t n = 0, capacity = 0;
+  void resize(int64_t count) {
+    if (count > capacity) {
+      packed.reset(new int64_t[count]);
+      kind.reset(new int8_t[count]);
+      capacity = count;
+    }
+    n = count;
+  }
 };
+
+PointKeys& point_keys(int64_t count) {
+  thread_local PointKeys buffers;
+  buffers.resize(count);
+  return buffers;
+}
 
 // Fixed-point weight of one label vote: confidence in units of 2^-16, so vote sums are exact integers and
 // do not depend on the order (or the threads) that add them.
@@ -442,7 +456,7 @@ std::vector<torch::Tensor> frame_ends_depth(torch::Tensor depth, torch::Tensor l
   const double R = max_range * inv_res;
   std::vector<double> xs(W);
   for (int64_t u = 0; u < W; ++u) xs[u] = ((double(u) + 0.5) - k[2]) / k[0];
-  PointKeys pk(n);
+  PointKeys& pk = point_keys(n);
 #pragma omp parallel for num_threads(threads) schedule(static) if (n > 20000)
   for (int64_t v = 0; v < H; ++v) {
     const double ys = ((double(v) + 0.5) - k[3]) / k[1];
@@ -476,7 +490,7 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
   const double* op = origin.data_ptr<double>();
   const double O[3] = {op[0] * inv_res, op[1] * inv_res, op[2] * inv_res};
   const double R = max_range * inv_res;
-  PointKeys pk(n);
+  PointKeys& pk = point_keys(n);
 #pragma omp parallel for num_threads(threads) schedule(static) if (n > 20000)
   for (int64_t idx = 0; idx < n; ++idx) {
     pk.kind[idx] = classify(pp + 3 * idx, O, inv_res, R, &pk.packed[idx]);
