@@ -70,6 +70,8 @@ class OctoMapConfig(PluginConfig):
     )
     psi: float = Field(1.0, description="Semantic layer: log-odds added to the observed class on a hit.")
     phi: float = Field(-0.1, description="Semantic layer: log-odds added to the other classes on a hit.")
+    class_clamp_min: float = Field(1e-4, gt=0, lt=0.5, description="Semantic layer: lower clamp per class.")
+    class_clamp_max: float = Field(0.9999, gt=0.5, lt=1, description="Semantic layer: upper clamp per class.")
     frontier_cluster_size: float = Field(0.2, gt=0, description="Cell edge (m) grouping frontier voxels.")
     frontier_min_voxels: int = Field(3, ge=1, description="Frontier clusters with fewer voxels are dropped.")
 
@@ -92,6 +94,8 @@ class OctoMapConfig(PluginConfig):
             occupancy_threshold=semantic.occupancy_threshold,
             psi=semantic.psi,
             phi=semantic.phi,
+            class_clamp_min=semantic.clamp_min,
+            class_clamp_max=semantic.clamp_max,
             frontier_cluster_size=semantic.frontier_cluster_size,
             frontier_min_voxels=semantic.frontier_min_voxels,
         )
@@ -119,7 +123,7 @@ class OctoMapOccupancy(OccupancyMap):
         self.tree = self._new_tree()
         self._sem_keys = np.zeros(0, dtype=np.int64)
         self._sem_h = np.zeros((0, self.num_classes), dtype=np.float32)
-        self._l_min, self._l_max = logit(1e-4), logit(0.9999)
+        self._l_min, self._l_max = logit(self.config.class_clamp_min), logit(self.config.class_clamp_max)
 
     def _new_tree(self) -> Any:
         cfg = self.config
