@@ -63,6 +63,16 @@ Shape shape_of(const torch::Tensor& x, const torch::Tensor& y, const torch::Tens
   return s;
 }
 
+// The four factors of SSIM = (A1 A2) / (B1 B2) from the blurred moments of one element.
+struct Factors {
+  float A1, A2, B1, B2;
+};
+
+inline Factors factors(float mx, float my, float xx, float yy, float xy, float C1, float C2) {
+  const float vx = xx - mx * mx, vy = yy - my * my, cxy = xy - mx * my;
+  return {2.0f * mx * my + C1, 2.0f * cxy + C2, mx * mx + my * my + C1, vx + vy + C2};
+}
+
 }  // namespace
 
 // Returns {ssim [H, W, C], moments [5, H, W, C] = blurred x, y, x^2, y^2, xy of the masked images}.
@@ -115,9 +125,8 @@ std::vector<torch::Tensor> ssim_forward(const torch::Tensor& x, const torch::Ten
       const float* xy = yy + plane;
       float* out = ps + base;
       for (int64_t i = 0; i < s.row; ++i) {
-        const float vx = xx[i] - mx[i] * mx[i], vy = yy[i] - my[i] * my[i], cxy = xy[i] - mx[i] * my[i];
-        out[i] = ((2.0f * mx[i] * my[i] + C1) * (2.0f * cxy + C2)) /
-                 ((mx[i] * mx[i] + my[i] * my[i] + C1) * (vx + vy + C2));
+        const Factors f = factors(mx[i], my[i], xx[i], yy[i], xy[i], C1, C2);
+        out[i] = (f.A1 * f.A2) / (f.B1 * f.B2);
       }
     }
   }
@@ -159,14 +168,12 @@ torch::Tensor ssim_backward(const torch::Tensor& grad, const torch::Tensor& x, c
       const float* xy = yy + plane;
       const float* gr = pg + base;
       for (int64_t i = 0; i < s.row; ++i) {
-        const float vx = xx[i] - mx[i] * mx[i], vy = yy[i] - my[i] * my[i], cxy = xy[i] - mx[i] * my[i];
-        const float A1 = 2.0f * mx[i] * my[i] + C1, A2 = 2.0f * cxy + C2;
-        const float B1 = mx[i] * mx[i] + my[i] * my[i] + C1, B2 = vx + vy + C2;
-        const float gs = gr[i] * (A1 * A2) / (B1 * B2);
+        const Factors f = factors(mx[i], my[i], xx[i], yy[i], xy[i], C1, C2);
+        const float gs = gr[i] * (f.A1 * f.A2) / (f.B1 * f.B2);
         // S as a function of mu_x, E[x^2], E[xy] (mu_y, E[y^2] fixed).
-        abc[i] = gs * (2.0f * my[i] / A1 - 2.0f * my[i] / A2 - 2.0f * mx[i] / B1 + 2.0f * mx[i] / B2);
-        abc[s.row + i] = -gs / B2;
-        abc[2 * s.row + i] = 2.0f * gs / A2;
+        abc[i] = gs * (2.0f * my[i] / f.A1 - 2.0f * my[i] / f.A2 - 2.0f * mx[i] / f.B1 + 2.0f * mx[i] / f.B2);
+        abc[s.row + i] = -gs / f.B2;
+        abc[2 * s.row + i] = 2.0f * gs / f.A2;
       }
       for (int64_t q = 0; q < 3; ++q) blur_row(&abc[q * s.row], pr + q * plane + base, s.row, s.C, g, k);
     }
