@@ -81,6 +81,9 @@ class PhenotypingConfig(PluginConfig):
     radius_min_points: int = Field(
         10, ge=1, description="Other points required within the radius to keep a point."
     )
+    min_cluster_points: int = Field(
+        1, ge=1, description="Clusters with fewer points are fragments, not fruits (1: keep every cluster)."
+    )
 
 
 @dataclass(frozen=True)
@@ -248,6 +251,12 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
     noise = int(np.count_nonzero(cl < 0))
     ids, sizes = np.unique(cl[cl >= 0], return_counts=True)
     order = ids[np.lexsort((ids, -sizes))]  # largest first, ties by DBSCAN id
+
+    small = ids[sizes < cfg.min_cluster_points]
+    if len(small):
+        noise += int(np.isin(cl, small).sum())
+        cl = np.where(np.isin(cl, small), -1, cl)
+        order = order[~np.isin(order, small)]
 
     fruits: list[Fruit] = []
     degenerate = 0

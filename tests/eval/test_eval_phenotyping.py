@@ -147,3 +147,14 @@ def test_match_fruits_pairs_nearest_and_reports_misses() -> None:
     assert m.unmatched_est == [2] and m.unmatched_gt == [2]
     assert np.allclose(sorted(m.distances), [0.01, 0.02])
     assert match_fruits(np.zeros((0, 3)), gt).unmatched_gt == [0, 1, 2]
+
+
+def test_small_clusters_are_fragments_not_fruits():
+    rng = np.random.default_rng(3)
+    big = rng.normal([0, 0, 0], 0.01, (400, 3))
+    small = rng.normal([0.3, 0, 0], 0.004, (30, 3))
+    pts = np.concatenate([big, small])
+    assert phenotype(pts, PhenotypingConfig()).count == 2
+    r = phenotype(pts, PhenotypingConfig(min_cluster_points=100))
+    assert r.count == 1 and r.fruits[0].num_points == 400
+    assert (r.labels == -1).sum() >= 30
