@@ -33,7 +33,7 @@ class LiveScene(Scene):
                 (1.0, -0.75, 0.35, 0.0),
                 (1.75, -0.75, 0.35, 0.0),
             ],
-            description="Base poses to visit in order: x, y, z (metres) and yaw (radians) in the world frame.",
+            description="Base poses to visit in order: x, y, z (metres) and yaw (radians) in the world.",
         )
         frame_timeout: float = Field(10.0, gt=0, description="Seconds to wait for a frame when observing.")
 
