@@ -60,8 +60,10 @@ def test_defaults_are_the_papers_table_ii():
 
 
 def test_overrides_apply_and_parse_yaml_values(tmp_path):
-    cfg = load_config(ROOT / "configs" / "sim.yaml", ["backbone.iterations=30", "camera.width=320",
-                                                     "backbone.mixins=[robust_mapping]"])
+    cfg = load_config(
+        ROOT / "configs" / "sim.yaml",
+        ["backbone.iterations=30", "camera.width=320", "backbone.mixins=[robust_mapping]"],
+    )
     d = dump_config(cfg)
     assert d["backbone"]["iterations"] == 30 and isinstance(d["backbone"]["iterations"], int)
     assert d["camera"]["width"] == 320

@@ -22,16 +22,29 @@ def test_experiments_record_before_replay_and_cover_the_protocol():
     assert len(rec) == 1 and exps[rec[0]].condition == COMBINED
     replays = [i for i, e in enumerate(exps) if e.kind == "replay"]
     assert replays and min(replays) > rec[0]
-    assert {e.name for e in exps if e.kind == "replay"} == {"sgs", "sgs_rm", "sgs_bp", "sgs_ours", "surfel2d",
-                                                          "surfel2d_ours"}
+    assert {e.name for e in exps if e.kind == "replay"} == {
+        "sgs",
+        "sgs_rm",
+        "sgs_bp",
+        "sgs_ours",
+        "surfel2d",
+        "surfel2d_ours",
+    }
     sgs_bp = next(e for e in exps if e.name == "sgs_bp")
     assert "backbone.mixins=[background_pruning]" in sgs_bp.overrides
 
 
 def _m(f1, chamfer, recall=0.9, gaussians=1000, splat=1.0, total=2.0, count=0.85, volume=0.82):
-    return {"f1": f1, "chamfer_m": chamfer, "recall": recall, "precision": f1, "num_gaussians": gaussians,
-            "count_accuracy": count, "volume_accuracy": volume,
-            "seconds_per_viewpoint": {"splat_mapping": splat, "total": total}}
+    return {
+        "f1": f1,
+        "chamfer_m": chamfer,
+        "recall": recall,
+        "precision": f1,
+        "num_gaussians": gaussians,
+        "count_accuracy": count,
+        "volume_accuracy": volume,
+        "seconds_per_viewpoint": {"splat_mapping": splat, "total": total},
+    }
 
 
 def test_aggregate_means_and_stds_over_scenes():
@@ -51,9 +64,20 @@ def test_targets_are_judged_from_the_numbers(tmp_path):
         ("octomap_0.01m", COMBINED): [_m(0.47, 0.1, total=9.0)],
         ("hybrid", COMBINED): [_m(0.93, 0.013, total=2.5, count=0.85, volume=0.7)],
     }
-    data = {"aggregate": aggregate(results), "backbones": ["sgs"], "scenes": [{"row": 1, "replica": 1}],
-            "runs": [{"experiment": "hybrid", "condition": COMBINED, "row": 1, "replica": 1,
-                      "metrics": results[("hybrid", COMBINED)][0]}]}
+    data = {
+        "aggregate": aggregate(results),
+        "backbones": ["sgs"],
+        "scenes": [{"row": 1, "replica": 1}],
+        "runs": [
+            {
+                "experiment": "hybrid",
+                "condition": COMBINED,
+                "row": 1,
+                "replica": 1,
+                "metrics": results[("hybrid", COMBINED)][0],
+            }
+        ],
+    }
     verdict = {claim: ok for claim, ok, _ in targets(data)}
     assert verdict["SGS with both mixins: F1 >= 0.90"] is True
     assert verdict["... and >= 1.8x the 0.01 m semantic-occupancy baseline"] is True

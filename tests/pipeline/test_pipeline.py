@@ -17,10 +17,30 @@ from octosplat.pipeline.run import run
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "configs" / "smoke.yaml"
-OUTPUTS = ("config.yaml", "metrics.json", "timings.csv", "gaussians.ply", "fruit_points.ply", "fruits.csv",
-           "report.md")
-COMPARED = ("chamfer_m", "precision", "recall", "f1", "psnr", "ssim", "depth_l1_m", "miou", "count_accuracy",
-            "volume_accuracy", "num_gaussians", "fruit_count", "viewpoints")
+OUTPUTS = (
+    "config.yaml",
+    "metrics.json",
+    "timings.csv",
+    "gaussians.ply",
+    "fruit_points.ply",
+    "fruits.csv",
+    "report.md",
+)
+COMPARED = (
+    "chamfer_m",
+    "precision",
+    "recall",
+    "f1",
+    "psnr",
+    "ssim",
+    "depth_l1_m",
+    "miou",
+    "count_accuracy",
+    "volume_accuracy",
+    "num_gaussians",
+    "fruit_count",
+    "viewpoints",
+)
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +77,12 @@ def test_smoke_run_writes_every_output_with_sane_values(reference_run):
 
 def _cli_run(out: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen([sys.executable, "-m", "octosplat.cli", "run", str(SMOKE), "--out", str(out),
-                             "--no-progress"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    return subprocess.Popen(
+        [sys.executable, "-m", "octosplat.cli", "run", str(SMOKE), "--out", str(out), "--no-progress"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
 
 
 def test_kill_and_resume_equals_an_uninterrupted_run(reference_run, tmp_path):
@@ -74,8 +98,11 @@ def test_kill_and_resume_equals_an_uninterrupted_run(reference_run, tmp_path):
     proc.wait()
     assert not (out / "metrics.json").exists()
     leftovers = [p.name for p in out.rglob("*") if ".tmp" in p.name]
-    resumed = subprocess.run([sys.executable, "-m", "octosplat.cli", "run", "--resume", str(out), "--no-progress"],
-                             capture_output=True, text=True)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "octosplat.cli", "run", "--resume", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+    )
     assert resumed.returncode == 0, resumed.stderr
     m = json.loads((out / "metrics.json").read_text())
     for k in COMPARED:
@@ -97,8 +124,11 @@ def test_record_then_replay_gives_the_same_map(reference_run, tmp_path):
 
 def test_a_run_folder_is_never_overwritten(reference_run):
     out, _, _ = reference_run
-    r = subprocess.run([sys.executable, "-m", "octosplat.cli", "run", str(SMOKE), "--out", str(out)],
-                       capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, "-m", "octosplat.cli", "run", str(SMOKE), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
 
 
