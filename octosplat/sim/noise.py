@@ -230,6 +230,7 @@ def object_label_noise(
     seed: int,
     frame_id: int,
     num_classes: int = NUM_CLASSES,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The paper's object-level segmentation noise.
 
@@ -240,6 +241,9 @@ def object_label_noise(
         seed: noise seed.
         frame_id: the frame's id (each frame draws anew).
         num_classes: C.
+        keep: [H, W] bool pixels that keep their true label with confidence P whatever their
+            instance draws (amorphous surfaces such as the ground, which no segmenter masks as
+            objects), or None.
 
     Returns:
         labels [H, W] int64 and confidence [H, W] float32: P where right, (1 - P) / (C - 1)
@@ -247,11 +251,13 @@ def object_label_noise(
     """
     instances = np.asarray(instances, np.int64)
     ids = np.arange(-1, max(int(instances.max(initial=-1)), -1) + 1)  # table row = instance id + 1
-    keep = instance_uniforms(seed, frame_id, ids, 1) < p_correct
+    keep_draw = instance_uniforms(seed, frame_id, ids, 1) < p_correct
     shift = 1 + np.floor(instance_uniforms(seed, frame_id, ids, 2) * (num_classes - 1)).astype(np.int64)
-    keep[0] = True  # pixels that hit nothing keep their (background) label
+    keep_draw[0] = True  # pixels that hit nothing keep their (background) label
     row = instances + 1
-    k = keep[row]
+    k = keep_draw[row]
+    if keep is not None:
+        k = k | np.asarray(keep, dtype=bool)
     out = np.where(k, labels, (labels + shift[row]) % num_classes).astype(np.int64)
     wrong = (1.0 - p_correct) / (num_classes - 1)
     conf = np.where(k, np.float32(p_correct), np.float32(wrong)).astype(np.float32)

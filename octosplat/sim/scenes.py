@@ -32,6 +32,9 @@ from octosplat.sim.noise import DepthNoiseConfig, frame_rng, stereo_depth
 from octosplat.sim.render import Renderer
 from octosplat.sim.world import FruitTruth
 
+STUFF_KINDS = {"ground", "wall"}
+"""Instance kinds that are amorphous background surfaces, not objects a segmenter would mask."""
+
 log = logging.getLogger(__name__)
 
 DEFAULT_HFOV_DEG = 69.4
@@ -145,6 +148,7 @@ class SimScene(Scene):
         self._swayed = False
         self._truth: FruitTruth | None = None
         self.frames_observed = 0
+        self._stuff_ids: np.ndarray | None = None
         log.info(
             "%s scene built in %.2f s: %d triangles, %d instances",
             self.name,
@@ -203,8 +207,16 @@ class SimScene(Scene):
             timestamp=frame_id * cfg.sway.frame_interval,
             ground_truth=GroundTruth(labels=res.labels, instances=res.instances, depth=res.depth),
             frame_id=frame_id,
-            extras={"T_world_cam_true": T_true, "scene": self.name},
+            extras={"T_world_cam_true": T_true, "scene": self.name, "stuff": self._stuff(res.instances)},
         )
+
+    def _stuff(self, instances: np.ndarray) -> np.ndarray:
+        """[H, W] bool: pixels of amorphous surfaces (ground, walls) that a segmenter outputs no
+        object mask for, as opposed to objects (fruits, leaves, stems, pots)."""
+        if self._stuff_ids is None:
+            kinds = self.mesh.instance_kind
+            self._stuff_ids = np.array([k in STUFF_KINDS for k in kinds] + [False], dtype=bool)
+        return self._stuff_ids[np.where(instances >= 0, instances, len(self._stuff_ids) - 1)]
 
     def observe_exact(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
         """The noise-free view of the scene at rest from exactly ``T_world_cam`` (for evaluating

@@ -57,6 +57,11 @@ class NoisyOracleSegmenter(Segmenter):
             0.7, ge=0.0, le=1.0, description="P_gt: probability an object keeps its true class (Table II)."
         )
         seed: int | None = Field(None, ge=0, description="Noise seed (null: the run's seed).")
+        noise_on_stuff: bool = Field(
+            False,
+            description="Also flip amorphous surfaces (ground, walls) as if they were object masks; "
+            "a segmenter outputs masks for objects only, so by default they keep their class.",
+        )
 
     def __init__(self, config: Config, context: BuildContext | None = None) -> None:
         super().__init__(config, context)
@@ -65,7 +70,8 @@ class NoisyOracleSegmenter(Segmenter):
     def segment(self, frame: Frame) -> Segmentation:
         """Noisy labels [H, W] int64 and confidence [H, W] float32 for a simulated frame."""
         gt = require_ground_truth(frame)
+        stuff = None if self.config.noise_on_stuff else frame.extras.get("stuff")
         labels, conf = object_label_noise(
-            gt.labels, gt.instances, self.config.p_correct, self.seed, frame.frame_id
+            gt.labels, gt.instances, self.config.p_correct, self.seed, frame.frame_id, keep=stuff
         )
         return Segmentation(labels, conf)

@@ -37,7 +37,9 @@ def test_noisy_oracle_flips_whole_objects_at_rate_1_minus_p(sim_frames) -> None:
         inst, true = f.ground_truth.instances, f.ground_truth.labels
         assert np.allclose(s.confidence[s.labels == true], 0.7)
         assert np.allclose(s.confidence[s.labels != true], 0.15)
-        for i in np.unique(inst[inst >= 0]):
+        stuff = f.extras["stuff"]
+        assert stuff.any() and np.array_equal(s.labels[stuff], true[stuff])  # the ground keeps its class
+        for i in np.unique(inst[(inst >= 0) & ~stuff]):
             m = inst == i
             assert len(np.unique(s.labels[m])) == 1  # one label per object mask
             kept += int(s.labels[m][0] == true[m][0])
@@ -46,6 +48,15 @@ def test_noisy_oracle_flips_whole_objects_at_rate_1_minus_p(sim_frames) -> None:
     assert abs(kept / total - 0.7) < 4 * np.sqrt(0.21 / total)  # binomial, 4 standard deviations
     again = NoisyOracleSegmenter(NoisyOracleSegmenter.Config(p_correct=0.7), BuildContext(seed=4))
     assert np.array_equal(again.segment(sim_frames[0]).labels, seg.segment(sim_frames[0]).labels)
+
+
+def test_noisy_oracle_can_flip_the_ground_too(sim_frames) -> None:
+    seg = NoisyOracleSegmenter(
+        NoisyOracleSegmenter.Config(p_correct=0.0, noise_on_stuff=True), BuildContext(seed=4)
+    )
+    f = sim_frames[0]
+    stuff = f.extras["stuff"]
+    assert (seg.segment(f).labels[stuff] != f.ground_truth.labels[stuff]).all()
 
 
 def test_oracles_need_simulated_frames() -> None:
