@@ -46,4 +46,6 @@ mission:
 
 eval:
   threshold: 0.01            # precision/recall distance [m]
+  phenotyping:               # DBSCAN as the paper (eps 0.02 m, min_samples 10); the fragment rule
+    min_volume_fraction: 0.2 # calibrated on row 1 under combined noise, as the paper calibrates
   novel_views: 8

@@ -13,10 +13,13 @@ Steps (the paper's Phenotyping section):
 2. DBSCAN with ``eps`` (0.02 m) and ``min_samples`` (10, the point itself included, as in
    scikit-learn); DBSCAN noise is not a fruit. The paper calibrates these on row 1 and evaluates
    on rows 2 to 6.
-3. Per cluster: centroid (mean of its points), and volume = volume of the convex hull of its
+3. Fragments (off by default): clusters with fewer than ``min_cluster_points`` points, or whose
+   hull volume is below ``min_volume_fraction`` of the 90th-percentile cluster volume, are
+   mislabelled leaf patches rather than fruits, and their points count as noise.
+4. Per cluster: centroid (mean of its points), and volume = volume of the convex hull of its
    points (scipy ``ConvexHull``). A cluster whose points are coplanar or collinear has no 3-D hull:
    its volume is 0 and it is counted in ``degenerate_hulls`` with a logged warning.
-4. ``Accuracy = 1 - |gt - est| / gt``, clamped at 0 (an estimate more than twice the truth scores
+5. ``Accuracy = 1 - |gt - est| / gt``, clamped at 0 (an estimate more than twice the truth scores
    0, not a negative number). With ``gt = 0`` the accuracy is 1 if ``est = 0`` and 0 otherwise.
    Count accuracy compares numbers of fruits; volume accuracy compares total volumes, each
    the sum over fruits.
@@ -83,6 +86,14 @@ class PhenotypingConfig(PluginConfig):
     )
     min_cluster_points: int = Field(
         1, ge=1, description="Clusters with fewer points are fragments, not fruits (1: keep every cluster)."
+    )
+    min_volume_fraction: float = Field(
+        0.0,
+        ge=0.0,
+        lt=1.0,
+        description="Clusters whose hull volume is below this fraction of the 90th-percentile cluster "
+        "volume are fragments (mislabelled leaf patches), not fruits; 0 keeps every cluster. Relative, "
+        "so one value serves fruits of any size and maps of any density.",
     )
 
 
@@ -258,13 +269,22 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
         cl = np.where(np.isin(cl, small), -1, cl)
         order = order[~np.isin(order, small)]
 
+    hulls = {int(old): convex_hull_volume(Pk[cl == old]) for old in order}
+    if cfg.min_volume_fraction > 0 and len(order):
+        reference = float(np.percentile([v for v, _ in hulls.values()], 90))
+        fragments = np.array([o for o in order if hulls[int(o)][0] < cfg.min_volume_fraction * reference])
+        if len(fragments):
+            noise += int(np.isin(cl, fragments).sum())
+            cl = np.where(np.isin(cl, fragments), -1, cl)
+            order = order[~np.isin(order, fragments)]
+
     fruits: list[Fruit] = []
     degenerate = 0
     relabel = np.full(int(cl.max()) + 2, -1, dtype=np.int64)
     for new_id, old in enumerate(order):
         member = cl == old
         pts = Pk[member]
-        volume, is_degenerate = convex_hull_volume(pts)
+        volume, is_degenerate = hulls[int(old)]
         if is_degenerate:
             degenerate += 1
             log.warning(

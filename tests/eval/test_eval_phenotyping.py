@@ -158,3 +158,26 @@ def test_small_clusters_are_fragments_not_fruits():
     r = phenotype(pts, PhenotypingConfig(min_cluster_points=100))
     assert r.count == 1 and r.fruits[0].num_points == 400
     assert (r.labels == -1).sum() >= 30
+
+
+def test_fragments_below_the_volume_fraction_are_not_fruits() -> None:
+    # Four fruits of 4-5 cm radius and three thin leaf patches mislabelled as fruit; dense or sparse
+    # sampling must not matter, because the rule compares hull volumes, not point counts.
+    rng = np.random.default_rng(4)
+    for n in (600, 3000):
+        fruits = [
+            _sphere_surface(n, r, (0.3 * i, 0, 0), seed=i) for i, r in enumerate((0.04, 0.045, 0.05, 0.042))
+        ]
+        patches = [
+            np.c_[rng.uniform(0, 0.03, (n // 3, 2)), rng.uniform(0, 0.003, n // 3)] + [0.3 * i, 0.5, 0]
+            for i in range(3)
+        ]
+        pts = np.concatenate(fruits + patches)
+        assert phenotype(pts, PhenotypingConfig()).count == 7
+        r = phenotype(pts, PhenotypingConfig(min_volume_fraction=0.2))
+        assert r.count == 4
+        assert all(abs(f.centroid[1]) < 0.01 for f in r.fruits)  # the spheres, not the patches
+        assert (r.labels == -1).sum() >= 3 * (n // 3) - 3  # patch points became noise
+        assert sorted(r.labels[r.labels >= 0].tolist()) == sorted(
+            np.repeat(np.arange(4), [f.num_points for f in r.fruits]).tolist()
+        )
