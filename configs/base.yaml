@@ -21,6 +21,9 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   iterations: 60             # K_mapping
   max_range: 1.0
   mixins: [robust_mapping, background_pruning]   # the paper's contribution; [] = vanilla
+  lr:
+    semantics: 0.02          # the paper authors' rate (SGS-SLAM: 2.5e-3): neutral-initialised
+                             # semantics must converge within a row for background pruning to act
 
 gains:
   exploration: {type: uvc}         # unknown voxel count, frontier and row-prior views
