@@ -21,9 +21,9 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   iterations: 60             # K_mapping
   max_range: 1.0
   mixins: [robust_mapping, background_pruning]   # the paper's contribution; [] = vanilla
-  lr:
-    semantics: 0.02          # the paper authors' rate (SGS-SLAM: 2.5e-3): neutral-initialised
-                             # semantics must converge within a row for background pruning to act
+  # lr.semantics stays SGS-SLAM's 2.5e-3. The authors' 0.02 lets background pruning remove ~70%
+  # of the Gaussians (about 2x faster mapping) but, under label noise, costs recall: mean F1
+  # -0.09 over rows 1, 2, 3, 5 (3 of 4 worse). Try it with --set backbone.lr.semantics=0.02.
 
 gains:
   exploration: {type: uvc}         # unknown voxel count, frontier and row-prior views
@@ -42,6 +42,8 @@ planner:
   type: graph
   n_near: 4                  # neighbours per node in joint space
   k_exec: 4                  # viewpoints executed before replanning
+  utility: sum               # the paper's rule. union (no double-counted overlap) gave mean F1
+                             # +0.055 in 7 paired runs (5 better, 2 worse): suggestive, not conclusive
 
 mission:
   viewpoints_per_waypoint: 12
