@@ -8,7 +8,6 @@ validated and queued. Corrupt messages and invalid frames are dropped and counte
 
 from __future__ import annotations
 
-import queue
 import threading
 from collections import Counter, OrderedDict
 from collections.abc import Iterator
@@ -26,6 +25,7 @@ from octosplat.io.ros_messages import (
     peek_header_stamp,
     typestore,
 )
+from octosplat.transport.frame_queue import FrameQueue
 
 IMAGE = "sensor_msgs/msg/Image"
 ROLES = {  # role -> (message type, decoder)
@@ -56,10 +56,9 @@ class FrameAssembler:
         self._tol = int(round(sync_tolerance * 1e9))
         self._wanted = REQUIRED + (("labels", "confidence") if expect_labels else ())
         self._max_pending = max_pending
-        self._max_frames = max_frames
         self._lock = threading.Lock()
         self._pending: OrderedDict[int, dict[str, bytes]] = OrderedDict()
-        self._frames: queue.Queue[Frame | None] = queue.Queue()
+        self._frames = FrameQueue(max_frames)
         self._count = 0
 
     def add(self, role: str, raw: bytes) -> None:
@@ -82,13 +81,9 @@ class FrameAssembler:
             frame = self._build(key, parts)
         if frame is None:
             return
-        while self._frames.qsize() >= self._max_frames:
-            try:
-                self._frames.get_nowait()
-                self.stats["frames_dropped"] += 1
-            except queue.Empty:
-                break
-        self._frames.put(frame)
+        dropped = self._frames.put(frame)
+        if dropped:
+            self.stats["frames_dropped"] += dropped
 
     def _build(self, stamp: int, parts: dict[str, bytes]) -> Frame | None:
         ts = typestore()
@@ -125,22 +120,15 @@ class FrameAssembler:
 
     def frames(self) -> Iterator[Frame]:
         """Complete frames as they arrive, until :meth:`close`."""
-        while True:
-            frame = self._frames.get()
-            if frame is None:
-                return
-            yield frame
+        return self._frames.frames()
 
     def next_frame(self, timeout: float) -> Frame | None:
         """The next complete frame, or None after ``timeout`` seconds."""
-        try:
-            return self._frames.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        return self._frames.get(timeout)
 
     def close(self) -> None:
         """End :meth:`frames`."""
-        self._frames.put(None)
+        self._frames.close()
 
 
 def joint_trajectory_cdr(joints: Any, names: list[str], seconds: float) -> bytes:

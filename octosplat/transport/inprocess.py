@@ -7,8 +7,6 @@ and are handed to an optional callback.
 
 from __future__ import annotations
 
-import queue
-import threading
 from collections.abc import Callable, Iterator, Sequence
 from typing import ClassVar, Literal
 
@@ -18,6 +16,7 @@ from pydantic import Field
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import BuildContext, PluginConfig, Transport
 from octosplat.core.types import Frame
+from octosplat.transport.frame_queue import FrameQueue
 
 
 class InProcessTransport(Transport):
@@ -33,30 +32,22 @@ class InProcessTransport(Transport):
 
     def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
         super().__init__(config or self.Config(), context)
-        self._frames: queue.Queue[Frame | None] = queue.Queue()
-        self._lock = threading.Lock()
+        self._frames = FrameQueue(self.config.max_frames)
         self.goals: list[tuple[np.ndarray, list[str]]] = []
-        self.dropped = 0
         self.on_goal: Callable[[np.ndarray, list[str]], None] | None = None
 
     def put_frame(self, frame: Frame) -> None:
         """Deliver a frame to :meth:`frames` (drops the oldest beyond ``max_frames``)."""
-        with self._lock:
-            while self._frames.qsize() >= self.config.max_frames:
-                try:
-                    self._frames.get_nowait()
-                    self.dropped += 1
-                except queue.Empty:
-                    break
-            self._frames.put(frame)
+        self._frames.put(frame)
+
+    @property
+    def dropped(self) -> int:
+        """Frames dropped because the consumer fell ``max_frames`` behind."""
+        return self._frames.dropped
 
     def frames(self) -> Iterator[Frame]:
         """Frames as they are put, until :meth:`close`."""
-        while True:
-            frame = self._frames.get()
-            if frame is None:
-                return
-            yield frame
+        return self._frames.frames()
 
     def send_joint_goal(self, joints: np.ndarray, names: Sequence[str]) -> None:
         """Record a joint goal [n] in radians and pass it to ``on_goal``."""
@@ -73,4 +64,4 @@ class InProcessTransport(Transport):
 
     def close(self) -> None:
         """End the frame stream."""
-        self._frames.put(None)
+        self._frames.close()
