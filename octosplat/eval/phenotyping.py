@@ -263,27 +263,22 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
     ids, sizes = np.unique(cl[cl >= 0], return_counts=True)
     order = ids[np.lexsort((ids, -sizes))]  # largest first, ties by DBSCAN id
 
-    small = ids[sizes < cfg.min_cluster_points]
-    if len(small):
-        noise += int(np.isin(cl, small).sum())
-        cl = np.where(np.isin(cl, small), -1, cl)
-        order = order[~np.isin(order, small)]
+    cl, order, n = _clusters_to_noise(cl, order, ids[sizes < cfg.min_cluster_points])
+    noise += n
 
-    hulls = {int(old): convex_hull_volume(Pk[cl == old]) for old in order}
+    members = {int(old): Pk[cl == old] for old in order}
+    hulls = {old: convex_hull_volume(pts) for old, pts in members.items()}
     if cfg.min_volume_fraction > 0 and len(order):
         reference = float(np.percentile([v for v, _ in hulls.values()], 90))
-        fragments = np.array([o for o in order if hulls[int(o)][0] < cfg.min_volume_fraction * reference])
-        if len(fragments):
-            noise += int(np.isin(cl, fragments).sum())
-            cl = np.where(np.isin(cl, fragments), -1, cl)
-            order = order[~np.isin(order, fragments)]
+        fragments = [o for o in order if hulls[int(o)][0] < cfg.min_volume_fraction * reference]
+        cl, order, n = _clusters_to_noise(cl, order, np.array(fragments, dtype=np.int64))
+        noise += n
 
     fruits: list[Fruit] = []
     degenerate = 0
     relabel = np.full(int(cl.max()) + 2, -1, dtype=np.int64)
     for new_id, old in enumerate(order):
-        member = cl == old
-        pts = Pk[member]
+        pts = members[int(old)]
         volume, is_degenerate = hulls[int(old)]
         if is_degenerate:
             degenerate += 1
@@ -294,6 +289,17 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
         relabel[old] = new_id
     labels[kept_idx] = np.where(cl >= 0, relabel[np.maximum(cl, 0)], -1)
     return PhenotypingResult(fruits, labels, removed, noise, nonfinite, degenerate)
+
+
+def _clusters_to_noise(
+    cl: np.ndarray, order: np.ndarray, drop: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Relabel the clusters ``drop`` as DBSCAN noise (-1): new labels, the remaining cluster
+    order, and how many points became noise."""
+    if not len(drop):
+        return cl, order, 0
+    hit = np.isin(cl, drop)
+    return np.where(hit, -1, cl), order[~np.isin(order, drop)], int(hit.sum())
 
 
 def write_fruits_csv(path: str | Path, result: PhenotypingResult) -> Path:
