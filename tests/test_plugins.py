@@ -1,6 +1,5 @@
 """Plugin discovery through real entry points of really installed distributions."""
 
-
 import json
 import os
 import subprocess
@@ -39,21 +38,21 @@ def octosplat_register_segmenters(register):
 
 BROKEN_IMPORT = "import this_module_does_not_exist_anywhere\n"
 
-MISSPELLED = '''
+MISSPELLED = """
 from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_segmenter(register):  # missing the final s
     pass
-'''
+"""
 
-BAD_ARGS = '''
+BAD_ARGS = """
 from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_planners(register, extra):
     pass
-'''
+"""
 
 
 def _make_dist(root: Path, name: str, code: str) -> Path:
@@ -91,8 +90,17 @@ def site(tmp_path_factory) -> Path:
         _make_dist(root, "octosplat-misspelled", MISSPELLED),
         _make_dist(root, "octosplat-badargs", BAD_ARGS),
     ]
-    cmd = [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-           "--target", str(target)] + [str(d) for d in dists]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pip",
+        "install",
+        "-q",
+        "--no-deps",
+        "--no-build-isolation",
+        "--target",
+        str(target),
+    ] + [str(d) for d in dists]
     subprocess.run(cmd, check=True, capture_output=True)
     return target
 

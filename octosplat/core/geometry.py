@@ -1,4 +1,4 @@
-"""Small rigid-transform helpers shared across modules (look-at poses, inverses)."""
+"""Small rigid-transform helpers shared across modules (look-at and planar poses, inverses)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,15 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -
     y = np.cross(z, x)
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+def planar_pose(x: float, y: float, z: float, yaw: float) -> np.ndarray:
+    """Pose [4, 4] at (x, y, z) metres, rotated by ``yaw`` radians about +z (a mobile base)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = (x, y, z)
     return T
 
 

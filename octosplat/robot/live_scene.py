@@ -12,6 +12,7 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from octosplat.core.errors import PluginError
+from octosplat.core.geometry import planar_pose
 from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
 from octosplat.core.types import CameraIntrinsics, Frame
 
@@ -50,14 +51,7 @@ class LiveScene(Scene):
 
     def base_waypoints(self) -> list[np.ndarray]:
         """[4, 4] base poses, yaw about world +z."""
-        out = []
-        for x, y, z, yaw in self.config.waypoints:
-            T = np.eye(4)
-            c, s = np.cos(yaw), np.sin(yaw)
-            T[:2, :2] = [[c, -s], [s, c]]
-            T[:3, 3] = (x, y, z)
-            out.append(T)
-        return out
+        return [planar_pose(*w) for w in self.config.waypoints]
 
     def observe(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
         """The next frame the transport delivers (the camera is wherever the arm put it).

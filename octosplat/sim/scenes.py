@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from octosplat.core.errors import ValidationError
-from octosplat.core.geometry import look_at
+from octosplat.core.geometry import look_at, planar_pose
 from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
 from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth, check_rigid
 from octosplat.sim import layouts
@@ -306,11 +306,7 @@ class SimScene(Scene):
         poses = []
         for side, yaw, order in ((-1.0, 0.0, xs), (1.0, np.pi, xs[::-1])):
             for x in order:
-                T = np.eye(4)
-                c, s = np.cos(yaw), np.sin(yaw)
-                T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-                T[:3, 3] = (x, side * off + float(L.row_start[1]), cfg.base_height)
-                poses.append(T)
+                poses.append(planar_pose(x, side * off + float(L.row_start[1]), cfg.base_height, yaw))
         return poses
 
     def ground_truth(self) -> FruitTruth:

@@ -85,3 +85,12 @@ def test_look_at_points_the_optical_axis_at_the_target():
     assert T[:3, 1] @ np.array([0, 0, 1.0]) < 0  # image up (-y) points to world up
     np.testing.assert_allclose(invert(T) @ T, np.eye(4), atol=1e-12)
     _frame(T_world_cam=T)  # a look-at pose is rigid
+
+
+def test_planar_pose_turns_about_z_and_keeps_the_position() -> None:
+    from octosplat.core.geometry import planar_pose
+
+    T = planar_pose(1.0, -0.5, 0.35, np.pi / 2)
+    assert np.allclose(T[:3, 3], [1.0, -0.5, 0.35])
+    assert np.allclose(T[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])  # base x now points along world y
+    assert np.allclose(T[:3, 2], [0.0, 0.0, 1.0]) and np.allclose(T[3], [0, 0, 0, 1])
