@@ -13,8 +13,12 @@ from collections import Counter, OrderedDict
 from collections.abc import Iterator
 from typing import Any
 
+from pydantic import Field
+
 from octosplat.core.errors import ValidationError
+from octosplat.core.interfaces import PluginConfig
 from octosplat.core.types import Frame
+from octosplat.io.bag_topics import BagTopics
 from octosplat.io.ros_messages import (
     decode_camera_info,
     decode_color,
@@ -37,6 +41,23 @@ ROLES = {  # role -> (message type, decoder)
     "pose": ("geometry_msgs/msg/PoseStamped", lambda m: decode_pose(m.pose)),
 }
 REQUIRED = ("color", "depth", "camera_info", "pose")
+
+
+class CameraStreamConfig(PluginConfig):
+    """Settings every transport of the standard camera topics shares (Zenoh, ROS 2); each
+    transport's config extends it with its own ``type`` and connection settings."""
+
+    type: str
+    topics: BagTopics = Field(default_factory=BagTopics, description="ROS topic names of the camera streams.")
+    joint_goal_topic: str = Field(
+        "/octosplat/joint_goal",
+        description="Topic of the arm's joint goals (trajectory_msgs/JointTrajectory).",
+    )
+    sync_tolerance: float = Field(0.015, ge=0, description="Seconds two stamps may differ within one frame.")
+    expect_labels: bool = Field(
+        False, description="Frames carry labels and confidence (segmented upstream); else segmented here."
+    )
+    max_frames: int = Field(4, ge=1, description="Complete frames buffered before the oldest is dropped.")
 
 
 class FrameAssembler:

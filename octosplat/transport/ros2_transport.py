@@ -17,10 +17,9 @@ import numpy as np
 from pydantic import Field
 
 from octosplat.core.errors import PluginError
-from octosplat.core.interfaces import BuildContext, PluginConfig, Transport
+from octosplat.core.interfaces import BuildContext, Transport
 from octosplat.core.types import Frame
-from octosplat.io.bag_topics import BagTopics
-from octosplat.transport.assembly import ROLES, FrameAssembler, joint_trajectory_cdr
+from octosplat.transport.assembly import ROLES, CameraStreamConfig, FrameAssembler, joint_trajectory_cdr
 
 log = logging.getLogger(__name__)
 
@@ -42,26 +41,14 @@ class Ros2Transport(Transport):
 
     name: ClassVar[str] = "ros2"
 
-    class Config(PluginConfig):
+    class Config(CameraStreamConfig):
         """rclpy node, topics and QoS."""
 
         type: Literal["ros2"] = "ros2"
         node_name: str = Field("octosplat_mapper", description="Name of the ROS 2 node.")
-        topics: BagTopics = Field(
-            default_factory=BagTopics, description="ROS topic names of the camera streams."
-        )
-        joint_goal_topic: str = Field(
-            "/octosplat/joint_goal",
-            description="Topic of the arm's joint goals (trajectory_msgs/JointTrajectory).",
-        )
         sensor_qos: bool = Field(
             True, description="Subscribe with the sensor-data QoS (best effort, keep last 5)."
         )
-        sync_tolerance: float = Field(
-            0.015, ge=0, description="Seconds two stamps may differ within one frame."
-        )
-        expect_labels: bool = Field(False, description="Frames carry labels and confidence topics too.")
-        max_frames: int = Field(4, ge=1, description="Complete frames buffered before the oldest is dropped.")
 
     def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
         super().__init__(config or self.Config(), context)

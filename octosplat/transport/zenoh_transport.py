@@ -21,11 +21,16 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from pydantic import Field
 
-from octosplat.core.interfaces import BuildContext, PluginConfig, Transport
+from octosplat.core.interfaces import BuildContext, Transport
 from octosplat.core.types import Frame
-from octosplat.io.bag_topics import BagTopics
 from octosplat.io.ros_messages import frame_messages, typestore
-from octosplat.transport.assembly import ROLES, FrameAssembler, decode_joint_goal, joint_trajectory_cdr
+from octosplat.transport.assembly import (
+    ROLES,
+    CameraStreamConfig,
+    FrameAssembler,
+    decode_joint_goal,
+    joint_trajectory_cdr,
+)
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +42,7 @@ class ZenohTransport(Transport):
 
     name: ClassVar[str] = "zenoh"
 
-    class Config(PluginConfig):
+    class Config(CameraStreamConfig):
         """Zenoh session and topic names (zenoh-bridge-ros2dds key mapping)."""
 
         type: Literal["zenoh"] = "zenoh"
@@ -53,21 +58,7 @@ class ZenohTransport(Transport):
             False, description="Discover peers by multicast (off: explicit endpoints)."
         )
         namespace: str = Field("", description="Key prefix the bridge adds to every topic (its 'namespace').")
-        topics: BagTopics = Field(
-            default_factory=BagTopics, description="ROS topic names of the camera streams."
-        )
-        joint_goal_topic: str = Field(
-            "/octosplat/joint_goal",
-            description="Topic of the arm's joint goals (trajectory_msgs/JointTrajectory).",
-        )
-        sync_tolerance: float = Field(
-            0.015, ge=0, description="Seconds two stamps may differ within one frame."
-        )
-        expect_labels: bool = Field(
-            False, description="Frames carry labels and confidence (segmented upstream); else segmented here."
-        )
         max_pending: int = Field(16, ge=1, description="Incomplete frames kept before the oldest is dropped.")
-        max_frames: int = Field(4, ge=1, description="Complete frames buffered before the oldest is dropped.")
 
     def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
         super().__init__(config or self.Config(), context)
