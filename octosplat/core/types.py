@@ -124,11 +124,16 @@ class GroundTruth:
         labels: [H, W] int64 true semantic class per pixel.
         instances: [H, W] int64 object instance id per pixel, -1 where nothing was hit.
         depth: [H, W] float32 noise-free depth in metres, 0 where nothing was hit.
+        stuff: [H, W] bool pixels of amorphous surfaces (ground, walls) for which a segmenter
+            outputs no object mask, or None when the source does not say.
+        rgb: [H, W, 3] uint8 noise-free colour (what stereo depth holes depend on), or None.
     """
 
     labels: np.ndarray
     instances: np.ndarray
     depth: np.ndarray
+    stuff: np.ndarray | None = None
+    rgb: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

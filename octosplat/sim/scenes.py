@@ -205,7 +205,13 @@ class SimScene(Scene):
             intrinsics=intrinsics,
             T_world_cam=T_cmd,
             timestamp=frame_id * cfg.sway.frame_interval,
-            ground_truth=GroundTruth(labels=res.labels, instances=res.instances, depth=res.depth),
+            ground_truth=GroundTruth(
+                labels=res.labels,
+                instances=res.instances,
+                depth=res.depth,
+                stuff=self._stuff(res.instances),
+                rgb=res.rgb,
+            ),
             frame_id=frame_id,
             extras={"T_world_cam_true": T_true, "scene": self.name, "stuff": self._stuff(res.instances)},
         )
