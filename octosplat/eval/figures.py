@@ -1,61 +1,111 @@
-"""Report figures drawn with Pillow only: image grids, a top view of the map, a runtime bar chart.
+"""Run-report figures drawn with matplotlib (Agg, no display): view grid, map top view, runtime.
 
-Every function takes plain arrays / dicts and returns a ``PIL.Image``; nothing here reads a run
-or writes files (:mod:`octosplat.eval.report` does). matplotlib is not a dependency.
+Each ``*_figure`` function takes plain arrays / dicts and returns a ``matplotlib.figure.Figure``
+on an Agg canvas; the matching short name (``view_grid``, ``top_view``, ...) returns the same
+figure rasterised as a ``PIL.Image``. Nothing here reads a run or writes files
+(:mod:`octosplat.eval.report` and :mod:`octosplat.pipeline.bench_report` do). pyplot is not
+used, so there is no global figure state and no display is needed.
 
 Colours: classes background / fruit / leaf are grey / red / green everywhere (:data:`CLASS_COLORS`);
-depth uses a viridis ramp from near (dark blue) to far (yellow), black where there is no depth.
+depth uses viridis from near (dark blue) to far (yellow), black where there is no depth.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from functools import cache
 
-import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+import matplotlib
 
-from octosplat.core.types import CLASS_NAMES
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+from PIL import Image  # noqa: E402
+
+from octosplat.core.types import CLASS_NAMES  # noqa: E402
 
 CLASS_COLORS = np.array([[110, 110, 110], [228, 45, 45], [60, 175, 75]], dtype=np.uint8)
 """RGB colour per :class:`~octosplat.core.types.SemanticClass` (background, fruit, leaf)."""
 
-BG = (255, 255, 255)
-INK = (30, 30, 30)
-GRID = (225, 225, 225)
-PATH_COLOR = (30, 90, 200)
+PATH_COLOR = "#1e5ac8"
+FIRST_COLOR = "#14a014"
+LAST_COLOR = "#c81ea0"
+DPI = 100
+"""Pixels per inch of every rasterised figure (a figure of W inches is ``W * DPI`` pixels wide)."""
 
-_VIRIDIS = np.array(
-    [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
-     [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37]],
-    dtype=np.float64,
-)  # fmt: skip
+_VIRIDIS = matplotlib.colormaps["viridis"]
 
 __all__ = [
     "CLASS_COLORS",
+    "DPI",
     "ViewPanel",
     "colorize_depth",
     "colorize_labels",
-    "font",
+    "figure_to_image",
+    "fit_contents",
+    "new_figure",
     "runtime_chart",
+    "runtime_figure",
     "top_view",
+    "top_view_figure",
     "view_grid",
+    "view_grid_figure",
 ]
 
 
-@cache
-def font(size: int = 14) -> ImageFont.ImageFont:
-    """Pillow's bundled scalable font at ``size`` px (bitmap fallback on old Pillow)."""
-    try:
-        return ImageFont.load_default(size=size)
-    except TypeError:  # Pillow < 10.1
-        return ImageFont.load_default()
+def new_figure(width_in: float, height_in: float) -> Figure:
+    """An empty figure of ``width_in`` x ``height_in`` inches on an Agg canvas, constrained layout."""
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained", facecolor="white")
+    FigureCanvasAgg(fig)
+    return fig
 
 
-def _text_size(draw: ImageDraw.ImageDraw, text: str, f: ImageFont.ImageFont) -> tuple[int, int]:
-    x0, y0, x1, y1 = draw.textbbox((0, 0), text, font=f)
-    return int(x1 - x0), int(y1 - y0)
+def fit_contents(fig: Figure, pad_in: float = 0.05) -> Figure:
+    """Enlarge ``fig`` until everything drawn (legends, labels, titles) lies inside it.
+
+    Constrained layout keeps artists apart but cannot make a legend that is wider than the
+    figure fit; this grows the figure by the overflow, then lays it out again. Returns ``fig``.
+    """
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    for _ in range(3):
+        canvas.draw()
+        box = fig.get_tightbbox(canvas.get_renderer())  # inches
+        w, h = fig.get_size_inches()
+        grow_w = max(0.0, -box.x0 + pad_in) + max(0.0, box.x1 - w + pad_in)
+        grow_h = max(0.0, -box.y0 + pad_in) + max(0.0, box.y1 - h + pad_in)
+        if grow_w <= 0.01 and grow_h <= 0.01:
+            break
+        fig.set_size_inches(w + grow_w, h + grow_h)
+    return fig
+
+
+def figure_to_image(fig: Figure) -> Image.Image:
+    """Rasterise ``fig`` (after :func:`fit_contents`) to an RGB ``PIL.Image``, ``DPI`` pixels per inch.
+
+    Pixel (u, v) of the image is display point (u, H - 1 - v) of the figure's transforms.
+    """
+    fit_contents(fig)
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    return Image.fromarray(np.ascontiguousarray(rgba[..., :3]))
+
+
+def _class_rgb(i: int) -> tuple[float, float, float]:
+    return tuple(float(c) / 255.0 for c in CLASS_COLORS[i])  # type: ignore[return-value]
+
+
+def _class_handles(counts: Sequence[int] | None = None) -> list[Patch]:
+    return [
+        Patch(
+            facecolor=_class_rgb(i),
+            label=name if counts is None else f"{name} ({counts[i]:,} points)",
+        )
+        for i, name in enumerate(CLASS_NAMES)
+    ]
 
 
 def to_uint8_rgb(image: np.ndarray) -> np.ndarray:
@@ -76,6 +126,15 @@ def colorize_labels(labels: np.ndarray) -> np.ndarray:
     return CLASS_COLORS[a]
 
 
+def _depth_range(depth: np.ndarray) -> tuple[float, float] | None:
+    d = np.asarray(depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(d) & (d > 0)
+    if not ok.any():
+        return None
+    return float(np.percentile(d[ok], 2)), float(np.percentile(d[ok], 98))
+
+
 def colorize_depth(depth: np.ndarray, near: float | None = None, far: float | None = None) -> np.ndarray:
     """[H, W, 3] uint8 viridis of ``depth`` [H, W] metres between ``near`` and ``far``.
 
@@ -90,10 +149,8 @@ def colorize_depth(depth: np.ndarray, near: float | None = None, far: float | No
         return out
     lo = float(np.percentile(d[valid], 2)) if near is None else near
     hi = float(np.percentile(d[valid], 98)) if far is None else far
-    t = np.clip((d[valid] - lo) / max(hi - lo, 1e-9), 0.0, 1.0) * (len(_VIRIDIS) - 1)
-    i = np.minimum(t.astype(np.int64), len(_VIRIDIS) - 2)
-    w = (t - i)[:, None]
-    out[valid] = (_VIRIDIS[i] * (1 - w) + _VIRIDIS[i + 1] * w + 0.5).astype(np.uint8)
+    t = np.clip((d[valid] - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+    out[valid] = (_VIRIDIS(t)[:, :3] * 255.0 + 0.5).astype(np.uint8)
     return out
 
 
@@ -126,95 +183,187 @@ class ViewPanel:
     extra: dict = field(default_factory=dict)
 
 
-def _fit(img: np.ndarray, width: int) -> Image.Image:
-    im = Image.fromarray(img)
-    if im.width != width:
-        h = max(1, round(im.height * width / im.width))
-        im = im.resize(
-            (width, h), Image.Resampling.NEAREST if im.width < width else Image.Resampling.BILINEAR
-        )
-    return im
+VIEW_COLUMNS = (
+    "reference RGB",
+    "rendered RGB",
+    "reference classes",
+    "rendered classes",
+    "reference depth",
+    "rendered depth",
+)
+"""Column titles of :func:`view_grid`, left to right."""
 
 
-def view_grid(panels: Sequence[ViewPanel | Mapping], tile_width: int = 220) -> Image.Image:
-    """Rows of [reference RGB | rendered RGB | reference semantics | rendered semantics |
-    reference depth | rendered depth], with column titles and a label per row.
+def _depth_masked(depth: np.ndarray) -> np.ma.MaskedArray:
+    d = np.asarray(depth, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.ma.masked_where(~(np.isfinite(d) & (d > 0)), d)
 
-    Columns a panel does not provide are drawn as empty tiles. Both depths of a row share one
-    colour range (that of the reference) so they can be compared.
+
+def _empty_tile(ax: Axes, shape: tuple[int, ...]) -> None:
+    ax.set_xlim(-0.5, shape[1] - 0.5)
+    ax.set_ylim(shape[0] - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_facecolor("#f2f2f2")
+    ax.text(0.5, 0.5, "n/a", ha="center", va="center", color="#999999", transform=ax.transAxes)
+
+
+def view_grid_figure(panels: Sequence[ViewPanel | Mapping], tile_width: int = 220) -> Figure:
+    """Rows of [reference RGB | rendered RGB | reference classes | rendered classes |
+    reference depth | rendered depth] (:data:`VIEW_COLUMNS`), one row per panel.
+
+    Columns a panel does not provide are drawn as grey "n/a" tiles. Both depths of a row share
+    one colour range (the 2nd-98th percentile of the reference depth), shown by a colour bar in
+    metres; pixels without depth are black. ``tile_width`` is the approximate tile width in pixels.
     """
     rows = [p if isinstance(p, ViewPanel) else ViewPanel(**p) for p in panels]
-    titles = ["reference RGB", "rendered RGB", "reference classes", "rendered classes",
-              "reference depth", "rendered depth"]  # fmt: skip
-    f, fs = font(15), font(13)
-    label_w, head_h, pad = 150, 28, 6
-    tiles: list[list[Image.Image | None]] = []
-    ranges: list[tuple[float, float] | None] = []
+    aspect = 0.75
     for p in rows:
-        gt_d = None if p.gt_depth is None else np.asarray(p.gt_depth, dtype=np.float64)
-        near = far = None
-        if gt_d is not None:
-            ok = np.isfinite(gt_d) & (gt_d > 0)
-            if ok.any():
-                near, far = float(np.percentile(gt_d[ok], 2)), float(np.percentile(gt_d[ok], 98))
-        ranges.append(None if near is None else (near, far))
-        imgs = [
+        h, w = np.asarray(p.gt_rgb).shape[:2]
+        if w:
+            aspect = h / w
+            break
+    tw = tile_width / DPI
+    fig = new_figure(1.7 + len(VIEW_COLUMNS) * tw + 0.9, 0.9 + max(len(rows), 1) * (tw * aspect + 0.15))
+    cmap = _VIRIDIS.with_extremes(bad="black")
+    axes = fig.subplots(max(len(rows), 1), len(VIEW_COLUMNS), squeeze=False)
+    for r, p in enumerate(rows):
+        rng = None if p.gt_depth is None else _depth_range(p.gt_depth)
+        near, far = rng if rng is not None else (None, None)
+        tiles = [
             to_uint8_rgb(p.gt_rgb),
             to_uint8_rgb(p.rgb),
             None if p.gt_labels is None else colorize_labels(p.gt_labels),
             None if p.semantics is None else colorize_labels(p.semantics),
-            None if gt_d is None else colorize_depth(gt_d, near, far),
-            None if p.depth is None else colorize_depth(p.depth, near, far),
         ]
-        tiles.append([None if a is None else _fit(a, tile_width) for a in imgs])
-    tile_h = max([t.height for r in tiles for t in r if t is not None] or [tile_width * 3 // 4])
-    W = label_w + len(titles) * (tile_width + pad) + pad
-    H = head_h + len(rows) * (tile_h + pad) + pad
-    H = max(H, head_h + 40)
-    canvas = Image.new("RGB", (W, H + 24), BG)
-    draw = ImageDraw.Draw(canvas)
-    for c, t in enumerate(titles):
-        tw, _ = _text_size(draw, t, f)
-        x = label_w + c * (tile_width + pad) + (tile_width - tw) // 2
-        draw.text((x, 6), t, fill=INK, font=f)
-    lx, ly = label_w, H + 2
-    for i, name in enumerate(CLASS_NAMES):
-        draw.rectangle([lx, ly + 3, lx + 11, ly + 14], fill=tuple(int(c) for c in CLASS_COLORS[i]))
-        draw.text((lx + 16, ly), name, fill=INK, font=fs)
-        lx += 16 + _text_size(draw, name, fs)[0] + 18
-    note = "depth: near (dark blue) to far (yellow), black = no depth; both depths share the reference range"
-    draw.text((lx + 12, ly), note, fill=(90, 90, 90), font=fs)
-    for r, (p, row) in enumerate(zip(rows, tiles)):
-        y = head_h + r * (tile_h + pad)
-        draw.text((8, y + 4), p.name, fill=INK, font=f)
-        for k, line in enumerate(p.caption.split("\n") if p.caption else []):
-            draw.text((8, y + 26 + 17 * k), line, fill=(80, 80, 80), font=fs)
-        for c, tile in enumerate(row):
-            x = label_w + c * (tile_width + pad)
-            if tile is None:
-                draw.rectangle([x, y, x + tile_width - 1, y + tile_h - 1], outline=GRID, fill=(245, 245, 245))
-                draw.text((x + 8, y + 8), "n/a", fill=(160, 160, 160), font=fs)
+        shape = np.asarray(p.gt_rgb).shape[:2]
+        depth_im = None
+        for c, ax in enumerate(axes[r]):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c < 4:
+                if tiles[c] is None:
+                    _empty_tile(ax, shape)
+                else:
+                    ax.imshow(tiles[c], interpolation="nearest")
+                continue
+            d = p.gt_depth if c == 4 else p.depth
+            if d is None:
+                _empty_tile(ax, shape)
             else:
-                canvas.paste(tile, (x, y))
-        if ranges[r] is not None and row[4] is not None:
-            t = f"{ranges[r][0]:.2f} - {ranges[r][1]:.2f} m"
-            x = label_w + 4 * (tile_width + pad)
-            tw, th = _text_size(draw, t, fs)
-            draw.rectangle([x + 3, y + tile_h - th - 10, x + tw + 11, y + tile_h - 3], fill=(255, 255, 255))
-            draw.text((x + 7, y + tile_h - th - 9), t, fill=INK, font=fs)
-    return canvas
+                depth_im = ax.imshow(
+                    _depth_masked(d), cmap=cmap, vmin=near, vmax=far, interpolation="nearest"
+                )
+        if depth_im is not None:
+            cb = fig.colorbar(depth_im, ax=axes[r, 4:].tolist(), shrink=0.9, aspect=12, pad=0.02)
+            cb.set_label("depth [m]")
+        label = p.name if not p.caption else f"{p.name}\n\n{p.caption}"
+        axes[r, 0].set_ylabel(label, rotation=0, ha="right", va="center", labelpad=10, fontsize=10)
+    for c, title in enumerate(VIEW_COLUMNS):
+        axes[0, c].set_title(title, fontsize=10)
+    fig.legend(
+        handles=[
+            *_class_handles(),
+            Patch(facecolor="black", label="no depth (depth colour bars in metres)"),
+        ],
+        loc="outside lower center",
+        ncol=4,
+        fontsize=9,
+        frameon=False,
+    )
+    return fig
+
+
+def view_grid(panels: Sequence[ViewPanel | Mapping], tile_width: int = 220) -> Image.Image:
+    """:func:`view_grid_figure` as an RGB image."""
+    return figure_to_image(view_grid_figure(panels, tile_width))
 
 
 # ----------------------------------------------------------------------------- top view
 
 
-def _nice_step(span: float, target: int = 6) -> float:
-    raw = span / max(target, 1)
-    mag = 10 ** np.floor(np.log10(raw)) if raw > 0 else 1.0
-    for m in (1, 2, 5, 10):
-        if raw <= m * mag:
-            return float(m * mag)
-    return float(10 * mag)
+def _top_view_limits(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    centre = (lo + hi) / 2
+    half = np.maximum((hi - lo) * 0.55, 0.05)
+    half[1] = np.clip(half[1], half[0] / 3, half[0])  # aspect between 3:1 and 1:1, equal axes
+    half[0] = max(half[0], half[1])
+    return centre - half, centre + half
+
+
+def top_view_figure(
+    points: np.ndarray,
+    labels: np.ndarray | None = None,
+    camera_path: np.ndarray | None = None,
+    size: int = 720,
+    max_points: int = 200_000,
+    seed: int = 0,
+) -> Figure:
+    """Map seen from above (world x right, y up, metres) with points by class and the camera path.
+
+    The legend sits outside the plot on the right and lists each class with its number of map
+    points (before any subsampling), then the camera path and its first / last view.
+
+    Args:
+        points: [N, 3] map points (Gaussian centres or voxel centres), world frame, metres.
+        labels: [N] class per point, or None (all background).
+        camera_path: [M, 3] camera positions in visiting order, or None.
+        size: approximate width of the plot area in pixels.
+        max_points: points drawn at most (a random subset, seeded; fruit drawn on top).
+        seed: subset seed.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    L = (
+        np.zeros(len(P), dtype=np.int64)
+        if labels is None
+        else np.asarray(labels).reshape(-1).astype(np.int64)
+    )
+    ok = np.isfinite(P).all(axis=1)
+    P, L = P[ok], np.clip(L[ok], 0, len(CLASS_COLORS) - 1)
+    C = np.zeros((0, 3)) if camera_path is None else np.asarray(camera_path, dtype=np.float64).reshape(-1, 3)
+    C = C[np.isfinite(C).all(axis=1)]
+    counts = [int((L == i).sum()) for i in range(len(CLASS_COLORS))]
+    total = len(P)
+    if len(P) > max_points:
+        pick = np.random.default_rng(seed).choice(len(P), max_points, replace=False)
+        P, L = P[pick], L[pick]
+    xy = np.vstack([P[:, :2], C[:, :2]]) if len(P) + len(C) else np.zeros((1, 2))
+    lo, hi = _top_view_limits(xy)
+    w = size / DPI
+    fig = new_figure(w + 2.9, w * (hi[1] - lo[1]) / (hi[0] - lo[0]) + 1.1)
+    ax = fig.add_subplot()
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.grid(True, color="#e4e4e4", linewidth=0.8, zorder=0)
+    ax.set_axisbelow(True)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    shown = "" if len(P) == total else f", {len(P):,} drawn"
+    ax.set_title(f"Map, top view (world frame): {total:,} points{shown}", fontsize=11)
+    marker_s = 1.0 if len(P) > 50_000 else 3.0 if len(P) > 5_000 else 9.0
+    for i in (0, 2, 1):  # fruit on top
+        sel = L == i
+        if sel.any():
+            ax.scatter(
+                P[sel, 0], P[sel, 1], s=marker_s, c=[_class_rgb(i)], marker="s", linewidths=0, zorder=2
+            )
+    if not total:
+        ax.text(0.5, 0.5, "no map points", ha="center", va="center", color="#777777", transform=ax.transAxes)
+    handles: list = _class_handles(counts)
+    if len(C):
+        ax.plot(C[:, 0], C[:, 1], "-o", color=PATH_COLOR, lw=1.6, ms=3.5, zorder=3)
+        ax.plot(*C[0, :2], "o", color=FIRST_COLOR, ms=8, mec="white", zorder=4)
+        ax.plot(*C[-1, :2], "o", color=LAST_COLOR, ms=8, mec="white", zorder=4)
+        handles += [
+            Line2D(
+                [], [], color=PATH_COLOR, marker="o", ms=3.5, lw=1.6, label=f"camera path ({len(C)} views)"
+            ),
+            Line2D([], [], color=FIRST_COLOR, marker="o", ms=8, lw=0, mec="white", label="first view"),
+            Line2D([], [], color=LAST_COLOR, marker="o", ms=8, lw=0, mec="white", label="last view"),
+        ]
+    fig.legend(handles=handles, loc="outside right upper", fontsize=9, frameon=False)
+    return fig
 
 
 def top_view(
@@ -225,135 +374,77 @@ def top_view(
     max_points: int = 200_000,
     seed: int = 0,
 ) -> Image.Image:
-    """Map seen from above (world x right, y up) with points by class and the camera path.
-
-    Args:
-        points: [N, 3] map points (Gaussian centres or voxel centres), world frame, metres.
-        labels: [N] class per point, or None (all drawn grey).
-        camera_path: [M, 3] camera positions in visiting order, or None.
-        size: width of the plot area in pixels.
-        max_points: points drawn at most (a random subset, seeded, fruit drawn last).
-        seed: subset seed.
-    """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    L = (
-        np.zeros(len(P), dtype=np.int64)
-        if labels is None
-        else np.asarray(labels).reshape(-1).astype(np.int64)
-    )
-    ok = np.isfinite(P).all(axis=1)
-    P, L = P[ok], L[ok]
-    C = np.zeros((0, 3)) if camera_path is None else np.asarray(camera_path, dtype=np.float64).reshape(-1, 3)
-    C = C[np.isfinite(C).all(axis=1)]
-    if len(P) > max_points:
-        pick = np.random.default_rng(seed).choice(len(P), max_points, replace=False)
-        P, L = P[pick], L[pick]
-    xy = np.vstack([P[:, :2], C[:, :2]]) if len(P) + len(C) else np.zeros((1, 2))
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
-    centre = (lo + hi) / 2
-    half = np.maximum((hi - lo) * 0.55, 0.05)
-    half[1] = np.clip(half[1], half[0] / 3, half[0])  # aspect between 3:1 and 1:1, equal axes
-    half[0] = max(half[0], half[1])
-    lo, hi = centre - half, centre + half
-    margin_l, margin_b, margin_t, legend_w = 60, 46, 34, 150
-    plot = size
-    scale = plot / (hi[0] - lo[0])
-    plot_h = int(round((hi[1] - lo[1]) * scale))
-    Wc, Hc = margin_l + plot + legend_w, margin_t + max(plot_h, 180) + margin_b
-    canvas = Image.new("RGB", (Wc, Hc), BG)
-    draw = ImageDraw.Draw(canvas)
-    f, fs = font(15), font(13)
-
-    def px(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return margin_l + (x - lo[0]) * scale, margin_t + plot_h - (y - lo[1]) * scale
-
-    step = _nice_step(hi[0] - lo[0])
-    for k in np.arange(np.ceil(lo[0] / step), np.floor(hi[0] / step) + 1) * step:
-        x, _ = px(np.array(k), np.array(0.0))
-        draw.line([(x, margin_t), (x, margin_t + plot_h)], fill=GRID)
-        t = f"{k:g}"
-        draw.text((x - _text_size(draw, t, fs)[0] / 2, margin_t + plot_h + 6), t, fill=INK, font=fs)
-    for k in np.arange(np.ceil(lo[1] / step), np.floor(hi[1] / step) + 1) * step:
-        _, y = px(np.array(0.0), np.array(k))
-        draw.line([(margin_l, y), (margin_l + plot, y)], fill=GRID)
-        t = f"{k:g}"
-        draw.text((margin_l - 8 - _text_size(draw, t, fs)[0], y - 7), t, fill=INK, font=fs)
-    draw.rectangle([margin_l, margin_t, margin_l + plot, margin_t + plot_h], outline=(150, 150, 150))
-    draw.text((margin_l + plot / 2 - 30, margin_t + plot_h + 24), "x [m]", fill=INK, font=f)
-    draw.text((8, margin_t - 26), "y [m]   (top view)", fill=INK, font=f)
-
-    order = np.argsort(L == 1, kind="stable")  # fruit on top
-    x, y = px(P[order, 0], P[order, 1])
-    img = np.asarray(canvas).copy()
-    cols = CLASS_COLORS[np.clip(L[order], 0, len(CLASS_COLORS) - 1)]
-    r = 1 if len(P) > 20000 else 2
-    for dx in range(-r + 1, r):
-        for dy in range(-r + 1, r):
-            xi = np.clip(np.round(x).astype(int) + dx, margin_l + 1, margin_l + plot - 1)
-            yi = np.clip(np.round(y).astype(int) + dy, margin_t + 1, margin_t + plot_h - 1)
-            img[yi, xi] = cols
-    canvas = Image.fromarray(img)
-    draw = ImageDraw.Draw(canvas)
-    if len(C):
-        cx, cy = px(C[:, 0], C[:, 1])
-        pts = list(zip(cx.tolist(), cy.tolist()))
-        if len(pts) > 1:
-            draw.line(pts, fill=PATH_COLOR, width=2)
-        for i, (u, v) in enumerate(pts):
-            rad = 5 if i in (0, len(pts) - 1) else 3
-            fill = (20, 160, 20) if i == 0 else (200, 30, 160) if i == len(pts) - 1 else PATH_COLOR
-            draw.ellipse([u - rad, v - rad, u + rad, v + rad], fill=fill, outline=BG)
-    lx, ly = margin_l + plot + 16, margin_t + 4
-    entries = [
-        (tuple(int(c) for c in CLASS_COLORS[i]), CLASS_NAMES[i], int((L == i).sum())) for i in range(3)
-    ]
-    for col, name, n in entries:
-        draw.rectangle([lx, ly + 3, lx + 12, ly + 15], fill=col)
-        draw.text((lx + 18, ly), f"{name} ({n})", fill=INK, font=fs)
-        ly += 22
-    if len(C):
-        for col, name in (
-            (PATH_COLOR, "camera path"),
-            ((20, 160, 20), "first view"),
-            ((200, 30, 160), "last view"),
-        ):
-            draw.ellipse([lx + 1, ly + 4, lx + 11, ly + 14], fill=col)
-            draw.text((lx + 18, ly), name, fill=INK, font=fs)
-            ly += 22
-    return canvas
+    """:func:`top_view_figure` as an RGB image."""
+    return figure_to_image(top_view_figure(points, labels, camera_path, size, max_points, seed))
 
 
 # ----------------------------------------------------------------------------- runtime chart
 
 
+def runtime_figure(
+    phases: Mapping[str, float], unit: str = "s", title: str = "runtime per phase", total: float | None = None
+) -> Figure:
+    """One stacked horizontal bar: a segment per phase, in order, labelled with its share of ``total``.
+
+    ``total`` defaults to the sum of the phases; pass the elapsed time when it differs. Time the
+    phases do not cover is drawn as a hatched "other" segment; when phases overlap (their sum
+    exceeds ``total``) the elapsed total is marked by a dashed line instead. Negative, NaN or
+    missing values are left out.
+    """
+    items = [(str(k), float(v)) for k, v in phases.items() if v is not None and np.isfinite(v) and v >= 0]
+    s = sum(v for _, v in items)
+    total = s if total is None else float(total)
+    fig = new_figure(8.0, 2.3 + 0.22 * ((len(items) + 2) // 3))
+    ax = fig.add_subplot()
+    ax.set_title(title, fontsize=11)
+    if not items:
+        ax.text(
+            0.5, 0.5, "no timings recorded", ha="center", va="center", color="#777777", transform=ax.transAxes
+        )
+        ax.set_axis_off()
+        return fig
+    palette = matplotlib.colormaps["tab10"].colors
+    left = 0.0
+    span = max(s, total, 1e-12)
+    for i, (name, v) in enumerate(items):
+        share = f" ({100 * v / total:.0f}%)" if total > 0 else ""
+        ax.barh(
+            0,
+            v,
+            left=left,
+            height=0.6,
+            color=palette[i % len(palette)],
+            label=f"{name}: {v:.3g}{share}",
+        )
+        if total > 0 and v / span > 0.06:
+            ax.text(
+                left + v / 2,
+                0,
+                f"{100 * v / total:.0f}%",
+                ha="center",
+                va="center",
+                color="white",
+                fontsize=9,
+            )
+        left += v
+    if total > s * (1 + 1e-3) + 1e-12:
+        rest = total - s
+        ax.barh(0, rest, left=s, height=0.6, color="#dddddd", hatch="//", edgecolor="#aaaaaa", linewidth=0,
+                label=f"other (not in a phase): {rest:.3g} ({100 * rest / total:.0f}%)")  # fmt: skip
+    elif s > total * (1 + 1e-3) and total > 0:
+        ax.axvline(total, color="black", ls="--", lw=1.2, label=f"elapsed total {total:.3g} (phases overlap)")
+    ax.set_xlim(0, span * 1.02)
+    ax.set_ylim(-0.6, 0.6)
+    ax.set_yticks([])
+    ax.set_xlabel(f"time [{unit}]   (total {total:.3g} {unit})")
+    ax.grid(True, axis="x", color="#e4e4e4")
+    ax.set_axisbelow(True)
+    fig.legend(loc="outside lower center", ncol=min(3, len(items) + 1), fontsize=9, frameon=False)
+    return fig
+
+
 def runtime_chart(
     phases: Mapping[str, float], unit: str = "s", title: str = "runtime per phase", total: float | None = None
 ) -> Image.Image:
-    """Horizontal bars, one per phase, labelled with the value and its share of ``total``.
-
-    ``total`` defaults to the sum of the phases; pass the wall time when phases overlap (the
-    occupancy and splat mapping run in parallel), so shares are of the real elapsed time.
-    """
-    items = [(str(k), float(v)) for k, v in phases.items() if v is not None and np.isfinite(v) and v >= 0]
-    f, fs = font(15), font(13)
-    probe = ImageDraw.Draw(Image.new("RGB", (1, 1)))
-    name_w = max([_text_size(probe, k, fs)[0] for k, _ in items] + [60]) + 16
-    bar_w, bar_h, gap, top = 420, 22, 10, 40
-    W = name_w + bar_w + 170
-    H = top + max(len(items), 1) * (bar_h + gap) + 16
-    canvas = Image.new("RGB", (W, H), BG)
-    draw = ImageDraw.Draw(canvas)
-    draw.text((10, 10), title, fill=INK, font=f)
-    total = sum(v for _, v in items) if total is None else float(total)
-    vmax = max([v for _, v in items] + [1e-12])
-    palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
-    if not items:
-        draw.text((10, top), "no timings recorded", fill=(120, 120, 120), font=fs)
-    for i, (name, v) in enumerate(items):
-        y = top + i * (bar_h + gap)
-        draw.text((name_w - 8 - _text_size(draw, name, fs)[0], y + 4), name, fill=INK, font=fs)
-        w = max(1, round(bar_w * v / vmax))
-        draw.rectangle([name_w, y, name_w + w, y + bar_h], fill=palette[i % len(palette)])
-        share = f" ({100 * v / total:.0f}%)" if total > 0 else ""
-        draw.text((name_w + w + 8, y + 4), f"{v:.3g} {unit}{share}", fill=INK, font=fs)
-    return canvas
+    """:func:`runtime_figure` as an RGB image."""
+    return figure_to_image(runtime_figure(phases, unit, title, total))

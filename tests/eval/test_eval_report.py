@@ -1,4 +1,4 @@
-"""Run report: markdown tables and Pillow figures from plain data."""
+"""Run report: markdown tables and PNG figures from plain data (figure contents: test_eval_figures)."""
 
 from __future__ import annotations
 
@@ -11,15 +11,7 @@ from PIL import Image
 
 from octosplat.core.interfaces import RenderOutput
 from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth
-from octosplat.eval.figures import (
-    CLASS_COLORS,
-    ViewPanel,
-    colorize_depth,
-    colorize_labels,
-    runtime_chart,
-    top_view,
-    view_grid,
-)
+from octosplat.eval.figures import ViewPanel, view_grid
 from octosplat.eval.phenotyping import FRUITS_CSV_FIELDS, phenotype, write_fruits_csv
 from octosplat.eval.report import format_value, metrics_table, view_panel, write_report
 from octosplat.eval.views import view_metrics
@@ -35,10 +27,6 @@ def _panel(i: int = 0) -> ViewPanel:
     return ViewPanel(
         f"view {i}", gt / 255.0, gt, np.eye(3)[labels], labels, depth, depth, caption="PSNR 20 dB"
     )
-
-
-def _runs(row: np.ndarray, color: tuple[int, int, int]) -> int:
-    return int(np.all(row == np.array(color), axis=-1).sum())
 
 
 def test_full_report_writes_markdown_and_figures(tmp_path: Path) -> None:
@@ -97,52 +85,10 @@ def test_report_with_nothing_but_a_title(tmp_path: Path) -> None:
     assert list((tmp_path / "r" / "figures").iterdir()) == []
 
 
-def test_runtime_bars_are_proportional() -> None:
-    im = np.asarray(runtime_chart({"a": 1.0, "b": 3.0}))
-    blue, orange = (31, 119, 180), (255, 127, 14)
-    rows_a = [r for r in range(im.shape[0]) if _runs(im[r], blue) > 0]
-    rows_b = [r for r in range(im.shape[0]) if _runs(im[r], orange) > 0]
-    wa, wb = _runs(im[rows_a[len(rows_a) // 2]], blue), _runs(im[rows_b[len(rows_b) // 2]], orange)
-    assert wb / wa == pytest.approx(3.0, rel=0.02)
-    assert runtime_chart({}).width > 100  # nothing recorded still draws
-
-
 def test_overlapping_phases_use_the_given_total(tmp_path: Path) -> None:
     phases = {"occupancy_mapping": 0.5, "splat_mapping": 2.0, "mapping": 2.0, "planning": 1.0}
     text = write_report(tmp_path, runtime=phases, runtime_total=3.0).read_text()
     assert "| splat_mapping | 2 | 66.7% |" in text and "| **total** | 3 | 100% |" in text
-
-
-def test_top_view_draws_classes_where_points_are() -> None:
-    fruit = np.array([[0.0, 0.0, 0.5]] * 50)
-    leaf = np.array([[1.0, 0.0, 0.5]] * 50)
-    im = np.asarray(top_view(np.vstack([fruit, leaf]), np.r_[np.ones(50), np.full(50, 2)], size=600))
-    im = im[:, : 60 + 600]  # the plot area, without the legend swatches
-    red = np.all(im == CLASS_COLORS[1], axis=-1)
-    green = np.all(im == CLASS_COLORS[2], axis=-1)
-    (ry, rx), (gy, gx) = np.argwhere(red).mean(0), np.argwhere(green).mean(0)
-    assert gx > rx + 100 and abs(gy - ry) < 3  # leaf to the right of the fruit, same y
-    assert top_view(np.full((3, 3), np.nan)).width > 0  # nothing finite to draw still works
-
-
-def test_view_grid_places_reference_and_rendering() -> None:
-    p = _panel()
-    p.rgb = np.ones((30, 40, 3))  # white rendering
-    im = np.asarray(view_grid([p], tile_width=120))
-    green = np.all(im == (0, 150, 0), axis=-1)
-    white = np.all(im == (255, 255, 255), axis=-1)
-    assert green[:, 150:270].mean() > 0.5 * 90 / im.shape[0]  # reference tile (column 0) is green
-    assert white[40:110, 276:396].mean() > 0.99  # rendered tile (column 1) is white
-
-
-def test_colour_maps() -> None:
-    d = np.array([[0.0, np.nan, 0.5, 1.0]])
-    c = colorize_depth(d, 0.5, 1.0)
-    assert (c[0, 0] == 0).all() and (c[0, 1] == 0).all()  # no depth -> black
-    assert tuple(c[0, 2]) == (68, 1, 84) and tuple(c[0, 3]) == (253, 231, 37)  # viridis ends
-    assert (colorize_depth(np.zeros((2, 2))) == 0).all()
-    assert np.array_equal(colorize_labels(np.array([[0, 1, 2]])), CLASS_COLORS[None, [0, 1, 2]])
-    assert np.array_equal(colorize_labels(np.eye(3)[None]), CLASS_COLORS[None, [0, 1, 2]])
 
 
 def test_formatting() -> None:
