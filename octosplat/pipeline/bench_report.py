@@ -1,4 +1,8 @@
-"""The bench's report.md: the paper's tables with our numbers beside them, targets, F1 figure."""
+"""The bench's report.md: the paper's tables with our numbers beside them, targets, figures.
+
+Optional parts of bench.json are rendered when present: ``provenance`` (a key/value table at the
+top) and ``paired`` (paired differences: a table and a forest plot, ``figures/paired.png``).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +11,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from PIL import Image, ImageDraw
-
+from octosplat.eval.comparison_figures import forest_plot, grouped_bar_figure
+from octosplat.eval.figures import figure_to_image
+from octosplat.eval.report import save_png
 from octosplat.io.atomic import write_text
 from octosplat.pipeline.bench import RECON, VIEWS
 
@@ -127,51 +132,95 @@ def targets(data: dict) -> list[tuple[str, bool | None, str]]:
     return out
 
 
-def f1_figure(data: dict, path: Path) -> Path:
-    """Grouped bars: F1 per noise condition for the occupancy baseline and the hybrid loop."""
-    from octosplat.eval.figures import font
+CONDITION_ORDER = ("none/none", "none/depth", "seg/none", "seg/depth")
+"""The robustness study's noise conditions (segmentation / depth), in the order shown."""
 
-    conds = ["none/none", "none/depth", "seg/none", "seg/depth"]
-    series = [("octomap_0.01m", (120, 120, 120)), ("hybrid", (220, 50, 50))]
-    W, H, pad = 640, 360, 50
-    img = Image.new("RGB", (W, H), "white")
-    d = ImageDraw.Draw(img)
-    f = font(13)
-    d.line([(pad, H - pad), (W - 10, H - pad)], fill="black")
-    d.line([(pad, 20), (pad, H - pad)], fill="black")
-    for i in range(6):
-        y = H - pad - i * (H - pad - 20) / 5
-        d.text((8, y - 7), f"{i / 5:.1f}", fill="black", font=f)
-        d.line([(pad, y), (W - 10, y)], fill=(230, 230, 230))
-    group = (W - pad - 20) / len(conds)
-    bar = group / (len(series) + 1)
-    for gi, cond in enumerate(conds):
-        agg = data["aggregate"].get(cond, {})
-        x0 = pad + gi * group + bar / 2
-        for si, (name, colour) in enumerate(series):
-            v = _mean(agg, name, "f1")
-            if v is None:
-                continue
-            top = H - pad - v * (H - pad - 20)
-            d.rectangle([x0 + si * bar, top, x0 + (si + 1) * bar - 4, H - pad], fill=colour)
-        d.text((x0, H - pad + 8), cond, fill="black", font=f)
-    for si, (name, colour) in enumerate(series):
-        d.rectangle([W - 190, 25 + si * 20, W - 176, 39 + si * 20], fill=colour)
-        d.text((W - 170, 25 + si * 20), name, fill="black", font=f)
-    d.text((pad, 2), "F1 (seg noise / depth noise)", fill="black", font=f)
+
+def f1_figure(data: dict, path: Path) -> Path:
+    """Grouped bars: F1 (mean, std over scenes) per noise condition, baseline beside the hybrid loop."""
+    series = {"octomap_0.01m": "#7a7a7a", "hybrid": "#d83a3a"}
+    means, stds = {}, {}
+    for name in series:
+        vals = [data["aggregate"].get(cond, {}).get(name, {}).get("f1") for cond in CONDITION_ORDER]
+        means[name] = [None if v is None else float(v[0]) for v in vals]
+        stds[name] = [None if v is None else float(v[1]) for v in vals]
+    fig = grouped_bar_figure(
+        CONDITION_ORDER,
+        means,
+        errors=stds,
+        colors=series,
+        ylabel="F1 (mean \u00b1 std over scenes)",
+        xlabel="condition: segmentation noise / depth noise",
+        title="Reconstruction F1 under noise",
+        ylim=(0.0, 1.05),
+    )
     path.parent.mkdir(parents=True, exist_ok=True)
-    img.save(path)
-    return path
+    return save_png(figure_to_image(fig), path)
+
+
+def paired_figure(paired: list[dict], path: Path) -> Path:
+    """Forest plot of the paired differences (mean, interval, per-scene values, target)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return save_png(forest_plot(paired, title="Paired differences a \u2212 b over common scenes"), path)
+
+
+_OPS = {">=": "\u2265", ">": ">", "<=": "\u2264", "<": "<", "==": "="}
+
+
+def _num(v: Any) -> str:
+    return "-" if v is None else f"{float(v):.3g}"
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, (dict, list)):
+        v = json.dumps(v, sort_keys=True)
+    return "-" if v is None else str(v).replace("|", "\\|").replace("\n", " ")
+
+
+def provenance_section(prov: dict) -> str:
+    """A key/value table of where the numbers came from (commit, machine, versions)."""
+    return "## Provenance\n\n" + _table([[_cell(k), _cell(v)] for k, v in prov.items()], ["item", "value"])
+
+
+def paired_section(paired: list[dict]) -> str:
+    """The paired-differences table (one row per comparison); the figure is linked below it."""
+    rows = []
+    for p in paired:
+        ci = p.get("ci95")
+        t = p.get("target")
+        target = "-" if not t else f"{_OPS.get(t.get('op'), t.get('op'))} {_num(t.get('value'))}"
+        rows.append(
+            [
+                _cell(p.get("name")),
+                _cell(p.get("metric")),
+                _cell(p.get("n")),
+                _num(p.get("mean")),
+                "-" if not ci or None in ci else f"[{_num(ci[0])}, {_num(ci[1])}]",
+                _cell(p.get("method")),
+                target,
+                {True: "met", False: "not met"}.get(p.get("met"), "-"),
+            ]
+        )
+    header = ["name", "metric", "n", "mean", "95% interval", "method", "target", "met"]
+    return (
+        "## Paired differences\n\n"
+        "Differences a \u2212 b of one metric between two conditions on the scenes both finished; "
+        "intervals are two-sided 95%.\n\n" + _table(rows, header)
+    )
 
 
 def write_bench_report(root: Path, data: dict) -> Path:
-    """Write ``root/report.md`` (+ figures/f1_noise.png) from bench.json data."""
+    """Write ``root/report.md`` (+ figures/f1_noise.png, figures/paired.png) from bench.json data."""
     paper = paper_tables()
     agg = data["aggregate"]
     comb = agg.get("seg/depth", {})
     scenes = ", ".join(f"row {s['row']} rep {s['replica']}" for s in data["scenes"])
-    md = [
-        "# OctoSplat bench\n",
+    md = ["# OctoSplat bench\n"]
+    if data.get("provenance"):
+        md.append(provenance_section(data["provenance"]))
+    md += [
         f"Scenes: {scenes}. Values are mean ± std over scenes; the paper's "
         "numbers (30 Gazebo scenes, Jetson AGX Orin) are in parentheses.\n",
     ]
@@ -198,7 +247,7 @@ def write_bench_report(root: Path, data: dict) -> Path:
     rows = []
     for name, pname in (("octomap_0.01m", "semantic_octomap_0.01m"), ("hybrid", "sgs_ours")):
         cells = []
-        for cond in ("none/none", "none/depth", "seg/none", "seg/depth"):
+        for cond in CONDITION_ORDER:
             ref = rob.get(pname, {}).get(cond, {}).get("f1")
             cells.append(f"{_fmt(_mean(agg.get(cond, {}), name, 'f1'))} ({_fmt(ref)})")
         rows.append([name, *cells])
@@ -279,6 +328,10 @@ def write_bench_report(root: Path, data: dict) -> Path:
                 ]
             )
     md.append(_table(rows, ["scene", "count accuracy", "volume accuracy", "paper count / volume"]))
+    if data.get("paired"):
+        md.append("\n" + paired_section(data["paired"]))
+        paired_figure(data["paired"], root / "figures" / "paired.png")
+        md.append("\n![paired differences](figures/paired.png)\n")
     md.append("\n## Targets\n")
     rows = [
         [claim, {True: "met", False: "not met", None: "not measured"}[ok], detail]
