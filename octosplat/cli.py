@@ -27,14 +27,20 @@ def _console():
 
 
 def cmd_plugins(args: argparse.Namespace) -> int:
-    """List plugin distributions, versions and what each registered."""
+    """List plugin distributions, versions and what each registered (by name, nothing imported).
+
+    With ``--check``, also import and check every registered component; exit status 1 when a
+    plugin or a component failed.
+    """
     from octosplat.plugins import get_registry
 
     registry = get_registry()
+    ok = registry.check() if args.check else True
     infos = [p.as_dict() for p in registry.plugins.values()]
     if args.json:
         print(json.dumps({"plugins": infos}, indent=2))
-        return 0
+        return 0 if ok else 1
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=f"octosplat {__version__}: plugins")
@@ -43,10 +49,12 @@ def cmd_plugins(args: argparse.Namespace) -> int:
     for p in infos:
         reg = "; ".join(f"{k}: {', '.join(v)}" for k, v in p["registered"].items()) or "-"
         if p["error"]:
-            reg = f"[red]not loaded: {p['error']}[/red]"
+            reg = f"[red]not loaded: {escape(p['error'])}[/red]"
+        for key, why in p["component_errors"].items():
+            reg += f"\n[red]{escape(key)} failed: {escape(why)}[/red]"
         table.add_row(p["name"], p["distribution"], p["version"], reg)
     _console().print(table)
-    return 0
+    return 0 if ok else 1
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
@@ -194,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plugins", help="List installed plugins and what they register.")
     p.add_argument("--json", action="store_true", help="Print JSON.")
+    p.add_argument(
+        "--check", action="store_true", help="Also import and check every registered component (slower)."
+    )
     p.set_defaults(func=cmd_plugins)
 
     cfg = sub.add_parser("config", help="Show, validate or describe pipeline configs.")

@@ -6,8 +6,5 @@ from octosplat import hookimpl
 @hookimpl
 def octosplat_register_gains(register):
     """Register the exploration (UVC) and exploitation (OSAMCEP) gains."""
-    from octosplat.gains.osamcep import OSAMCEP
-    from octosplat.gains.uvc import UVC
-
-    register(UVC)
-    register(OSAMCEP)
+    register("octosplat.gains.uvc:UVC", name="uvc")
+    register("octosplat.gains.osamcep:OSAMCEP", name="osamcep")

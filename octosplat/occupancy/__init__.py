@@ -1,10 +1,22 @@
 """Semantic occupancy maps: the ``semantic_voxels`` map and the ``octomap`` reference (pyoctomap).
 
-Importing this package registers the compiled voxel kernels with ``octosplat doctor``.
+The public names are imported on first access, so loading the plugin entry point
+(``octosplat.occupancy.plugin``) imports neither the map nor its compiled kernels.
 """
 
-from octosplat.occupancy import kernels as _kernels  # noqa: F401  (registers the kernel build)
-from octosplat.occupancy.semantic_voxels import SemanticVoxelConfig, SemanticVoxelMap
-from octosplat.occupancy.sensor_model import SemanticSensorModel
+import importlib
+from typing import Any
 
-__all__ = ["SemanticSensorModel", "SemanticVoxelConfig", "SemanticVoxelMap"]
+_EXPORTS = {
+    "SemanticSensorModel": "octosplat.occupancy.sensor_model",
+    "SemanticVoxelConfig": "octosplat.occupancy.semantic_voxels",
+    "SemanticVoxelMap": "octosplat.occupancy.semantic_voxels",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,8 +6,5 @@ from octosplat import hookimpl
 @hookimpl
 def octosplat_register_occupancy_maps(register):
     """Register the semantic voxel map and the OctoMap (pyoctomap) reference map."""
-    from octosplat.occupancy.octomap_map import OctoMapOccupancy
-    from octosplat.occupancy.semantic_voxels import SemanticVoxelMap
-
-    register(SemanticVoxelMap)
-    register(OctoMapOccupancy)
+    register("octosplat.occupancy.semantic_voxels:SemanticVoxelMap", name="semantic_voxels")
+    register("octosplat.occupancy.octomap_map:OctoMapOccupancy", name="octomap")

@@ -6,13 +6,9 @@ from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_executors(register):
-    from octosplat.robot.executor import TransportExecutor
-
-    register(TransportExecutor)
+    register("octosplat.robot.executor:TransportExecutor", name="transport")
 
 
 @hookimpl
 def octosplat_register_scenes(register):
-    from octosplat.robot.live_scene import LiveScene
-
-    register(LiveScene)
+    register("octosplat.robot.live_scene:LiveScene", name="live")

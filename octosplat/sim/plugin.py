@@ -5,18 +5,14 @@ from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_scenes(register):
-    from octosplat.sim.scenes import GreenhousePotsScene, GreenhouseScene, LabScene
-
-    register(GreenhouseScene)
-    register(LabScene)
-    register(GreenhousePotsScene)
+    register("octosplat.sim.scenes:GreenhouseScene", name="greenhouse")
+    register("octosplat.sim.scenes:LabScene", name="lab")
+    register("octosplat.sim.scenes:GreenhousePotsScene", name="greenhouse_pots")
 
 
 @hookimpl
 def octosplat_register_executors(register):
-    from octosplat.sim.executor import SimExecutor
-
-    register(SimExecutor)
+    register("octosplat.sim.executor:SimExecutor", name="sim")
 
 
 @hookimpl

@@ -5,12 +5,6 @@ from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_transports(register):
-    from octosplat.transport.inprocess import InProcessTransport
-
-    register(InProcessTransport)
-    from octosplat.transport.zenoh_transport import ZenohTransport
-
-    register(ZenohTransport)
-    from octosplat.transport.ros2_transport import Ros2Transport
-
-    register(Ros2Transport)
+    register("octosplat.transport.inprocess:InProcessTransport", name="inprocess")
+    register("octosplat.transport.zenoh_transport:ZenohTransport", name="zenoh")
+    register("octosplat.transport.ros2_transport:Ros2Transport", name="ros2")

@@ -1,22 +1,24 @@
-"""Entry point of the segmenters plugin: registers its components with OctoSplat."""
+"""Entry point of the segmenters plugin: registers its components with OctoSplat.
+
+Components are registered by name and import path, so listing plugins and building the CLI
+import neither the segmenters nor torch; each is imported when a config or run needs it.
+"""
 
 from octosplat import hookimpl
 
 
 @hookimpl
 def octosplat_register_segmenters(register):
-    from octosplat_segmenters.color import ColorSegmenter
-    from octosplat_segmenters.oracle import NoisyOracleSegmenter, OracleSegmenter
-    from octosplat_segmenters.pixel_classifier import PixelClassifierSegmenter
-
-    register(OracleSegmenter)
-    register(NoisyOracleSegmenter)
-    register(ColorSegmenter)
-    register(PixelClassifierSegmenter)
+    """Register the oracle, noisy-oracle, colour and pixel-classifier segmenters."""
+    register("octosplat_segmenters.oracle:OracleSegmenter", name="oracle")
+    register("octosplat_segmenters.oracle:NoisyOracleSegmenter", name="noisy_oracle")
+    register("octosplat_segmenters.color:ColorSegmenter", name="color")
+    register("octosplat_segmenters.pixel_classifier:PixelClassifierSegmenter", name="pixel_classifier")
 
 
 @hookimpl
 def octosplat_register_commands(subparsers):
-    from octosplat_segmenters.train import add_commands
+    """Add ``octosplat segmenter train``."""
+    from octosplat_segmenters.commands import add_commands
 
     add_commands(subparsers)
