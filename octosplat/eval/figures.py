@@ -381,6 +381,11 @@ def top_view(
 # ----------------------------------------------------------------------------- runtime chart
 
 
+def _percent(v: float, total: float) -> str:
+    p = 100 * v / total
+    return "<1%" if 0 < p < 0.5 else f"{p:.0f}%"
+
+
 def runtime_figure(
     phases: Mapping[str, float], unit: str = "s", title: str = "runtime per phase", total: float | None = None
 ) -> Figure:
@@ -407,7 +412,7 @@ def runtime_figure(
     left = 0.0
     span = max(s, total, 1e-12)
     for i, (name, v) in enumerate(items):
-        share = f" ({100 * v / total:.0f}%)" if total > 0 else ""
+        share = f" ({_percent(v, total)})" if total > 0 else ""
         ax.barh(
             0,
             v,
@@ -430,7 +435,7 @@ def runtime_figure(
     if total > s * (1 + 1e-3) + 1e-12:
         rest = total - s
         ax.barh(0, rest, left=s, height=0.6, color="#dddddd", hatch="//", edgecolor="#aaaaaa", linewidth=0,
-                label=f"other (not in a phase): {rest:.3g} ({100 * rest / total:.0f}%)")  # fmt: skip
+                label=f"other (not in a phase): {rest:.3g} ({_percent(rest, total)})")  # fmt: skip
     elif s > total * (1 + 1e-3) and total > 0:
         ax.axvline(total, color="black", ls="--", lw=1.2, label=f"elapsed total {total:.3g} (phases overlap)")
     ax.set_xlim(0, span * 1.02)

@@ -116,6 +116,7 @@ def test_runtime_shows_time_outside_the_phases_and_overlap() -> None:
     fig = runtime_figure({"planning": 1.0, "mapping": 2.0}, total=4.0)
     assert _legend_texts(fig)[-1] == "other (not in a phase): 1 (25%)"
     assert sum(p.get_width() for p in fig.axes[0].patches) == pytest.approx(4.0)
+    assert _legend_texts(runtime_figure({"a": 0.001, "b": 10.0}))[0] == "a: 0.001 (<1%)"
     fig = runtime_figure({"occupancy": 2.0, "splats": 2.0}, total=3.0)
     assert "elapsed total 3 (phases overlap)" in [t.get_text() for t in fig.legends[0].get_texts()]
     _assert_inside(fig)
