@@ -1,14 +1,19 @@
 """Hook specifications: how a plugin registers its components with OctoSplat.
 
-Every hook receives a ``register`` callable; call it once per class. A class sets ``name``
-(its ``type:`` in YAML) and ``Config`` (a pydantic model with ``type: Literal[name]``)::
+Every hook receives a ``register`` callable; call it once per component. A class sets
+``name`` (its ``type:`` in YAML) and ``Config`` (a pydantic model with ``type: Literal[name]``).
+Register it by name and import path, so that listing plugins and starting the CLI import
+nothing heavy; the class is imported when a config is validated or the component is built::
 
     from octosplat import hookimpl
 
     @hookimpl
     def octosplat_register_backbones(register):
-        from my_pkg.backbone import MyBackbone
-        register(MyBackbone)
+        register("my_pkg.backbone:MyBackbone", name="my_backbone")
+        # the Config in a light module: validating configs does not import the backbone
+        register("my_pkg.other:Other", name="other", config="my_pkg.config:OtherConfig")
+
+``register(MyBackbone)`` (the class itself) works too, and imports its module at once.
 
 Declare the module in your distribution's ``pyproject.toml``::
 
