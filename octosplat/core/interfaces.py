@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from octosplat.core.planning import PlanningContext
 from octosplat.core.types import CameraIntrinsics, Frame, Target, Viewpoint
 
 
@@ -265,11 +266,22 @@ class GainMetric(Component):
 
 
 class Planner(Component):
-    """Chooses the next viewpoints to execute from scored candidates."""
+    """Chooses the next viewpoints to execute, given everything one planning step offers.
+
+    The planning step builds a :class:`~octosplat.core.planning.PlanningContext` and calls
+    :meth:`plan` once; the planner takes what it needs from it (the standard scored
+    candidates ``ctx.candidates()``, voxel sets ``ctx.voxels(...)``, the motion check
+    ``ctx.edge_ok(a, b)``, or the raw map, targets and robot to make its own candidates).
+    """
 
     @abc.abstractmethod
-    def plan(self, candidates: Sequence[Viewpoint], current: Viewpoint) -> list[Viewpoint]:
-        """The viewpoints to execute next, in order (``candidates[i].gain`` is set)."""
+    def plan(self, ctx: PlanningContext) -> list[Viewpoint]:
+        """The viewpoints to execute next, in order, each with ``joints`` [6] (radians).
+
+        The step checks the returned sequence with ``ctx.edge_ok`` from ``ctx.current`` and
+        cuts it at the first motion it rejects (or at a viewpoint without valid joints);
+        an empty list means nothing is worth visiting from this base pose.
+        """
 
 
 # ----------------------------------------------------------------------------- scene, executor

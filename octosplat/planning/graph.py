@@ -6,6 +6,9 @@ priority queue expands the node of highest utility, each node once; a newly reac
 utility is its predecessor's plus its own gain (``sum``, the paper's rule) or plus the part of
 its gain over voxels no node on the path has seen (``union``). The path to the highest-utility
 node is backtracked and its first ``k_exec`` viewpoints are returned.
+
+From a :class:`~octosplat.core.planning.PlanningContext` the planner takes the standard
+candidates, the motion check for every graph edge and, for ``union``, the voxel sets.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import numpy as np
 from pydantic import Field
 
 from octosplat.core.interfaces import BuildContext, Planner, PluginConfig
+from octosplat.core.planning import PlanningContext
 from octosplat.core.types import Viewpoint
 
 log = logging.getLogger(__name__)
@@ -161,7 +165,15 @@ class GraphPlanner(Planner):
         super().__init__(config or GraphPlannerConfig(), context)
         self.last: SearchResult = SearchResult()
 
-    def plan(
+    def plan(self, ctx: PlanningContext) -> list[Viewpoint]:
+        """The first ``k_exec`` viewpoints of the best path over ``ctx.candidates()`` from
+        ``ctx.current``; every graph edge passes ``ctx.edge_ok``; ``union`` scores paths with
+        ``ctx.voxels`` of the candidates."""
+        candidates = ctx.candidates()
+        voxels = ctx.voxels(candidates) if self.config.utility == "union" else None
+        return self.search(candidates, ctx.current, voxels=voxels, edge_ok=ctx.edge_ok)
+
+    def search(
         self,
         candidates: Sequence[Viewpoint],
         current: Viewpoint,
@@ -176,7 +188,8 @@ class GraphPlanner(Planner):
             current: the arm's current viewpoint; its joints anchor the graph.
             voxels: per candidate, voxel ids its view informs about (needed for ``union``;
                 without them ``union`` falls back to ``sum``).
-            edge_ok: optional motion check; edges it rejects are removed before the search.
+            edge_ok: optional motion check ``(q_a [E, 6], q_b [E, 6]) -> [E] bool``; edges it
+                rejects are removed before the search.
 
         Returns:
             Viewpoints in execution order (empty when no candidate can be reached).

@@ -1,10 +1,10 @@
-"""Registers the planning components of the core distribution: the ``graph`` planner."""
+"""Registers the planning components of the core distribution: the ``graph`` and ``greedy`` planners."""
 
 from octosplat import hookimpl
 
 
 @hookimpl
 def octosplat_register_planners(register):
-    from octosplat.planning.graph import GraphPlanner
-
-    register(GraphPlanner)
+    """Register the graph planner (the paper's) and the greedy next-best-view baseline."""
+    register("octosplat.planning.graph:GraphPlanner", name="graph")
+    register("octosplat.planning.greedy:GreedyPlanner", name="greedy")

@@ -95,7 +95,7 @@ def test_plan_executes_the_first_k_exec_of_the_best_path():
         _vp([0.5 * (i + 1), 0, 0, 0, 0, 0], g) for i, g in enumerate([0.2, 0.4, 0.1, 0.9, 0.3, 0.0, 0.0])
     ]
     planner = GraphPlanner(GraphPlannerConfig(n_near=1))
-    out = planner.plan(cands, _current())
+    out = planner.search(cands, _current())
     assert out == cands[:4]
     # the path ends at the last positive gain: trailing zero gains add nothing
     assert [planner.last.nodes[i - 1] for i in planner.last.path[1:]] == [0, 1, 2, 3, 4]
@@ -118,8 +118,9 @@ def test_planner_union_option_uses_voxel_sets():
     cands = [_vp([1, 0, 0, 0, 0, 0], 1.0), _vp([2, 0, 0, 0, 0, 0], 1.0), _vp([-1.2, 0, 0, 0, 0, 0], 0.8)]
     same = np.arange(10)
     voxels = [same, same, np.arange(50, 60)]
-    plain = GraphPlanner(GraphPlannerConfig(n_near=1)).plan(cands, _current(), voxels=voxels)
-    union = GraphPlanner(GraphPlannerConfig(n_near=1, utility="union")).plan(cands, _current(), voxels=voxels)
+    plain = GraphPlanner(GraphPlannerConfig(n_near=1)).search(cands, _current(), voxels=voxels)
+    union_planner = GraphPlanner(GraphPlannerConfig(n_near=1, utility="union"))
+    union = union_planner.search(cands, _current(), voxels=voxels)
     # graph: current - A - B and current - C
     assert plain == cands[:2]  # sum: A + B = 2
     assert union == cands[:1]  # union: B repeats A's voxels and adds nothing; A (1.0) beats C (0.8)
@@ -129,8 +130,8 @@ def test_edge_check_removes_blocked_motions():
     cands = [_vp([1, 0, 0, 0, 0, 0], 0.1), _vp([2, 0, 0, 0, 0, 0], 1.0)]
     blocked = lambda qa, qb: ~((np.abs(qa[:, 0] - 1) < 1e-9) & (np.abs(qb[:, 0] - 2) < 1e-9))  # noqa: E731
     planner = GraphPlanner(GraphPlannerConfig(n_near=1))
-    assert planner.plan(cands, _current()) == cands
-    assert planner.plan(cands, _current(), edge_ok=blocked) == cands[:1]
+    assert planner.search(cands, _current()) == cands
+    assert planner.search(cands, _current(), edge_ok=blocked) == cands[:1]
 
 
 def test_unusable_candidates_are_left_out():
@@ -138,5 +139,5 @@ def test_unusable_candidates_are_left_out():
     no_joints = Viewpoint(np.eye(4), gain=1.0)
     nan_gain = _vp([0.5, 0, 0, 0, 0, 0], float("nan"))
     planner = GraphPlanner()
-    assert planner.plan([no_joints, nan_gain, good], _current()) == [good]
-    assert planner.plan([], _current()) == []
+    assert planner.search([no_joints, nan_gain, good], _current()) == [good]
+    assert planner.search([], _current()) == []
