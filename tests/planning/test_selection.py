@@ -12,11 +12,7 @@ from octosplat.core.types import CameraIntrinsics, Frame, SemanticClass, Target,
 from octosplat.planning.filtering import CollisionChecker
 from octosplat.planning.sampling import SamplerConfig
 from octosplat.planning.selection import STAGES, informative_voxels, normalise_per_category, plan_step, top_k
-from octosplat.planning.targets import targets_from_gaussians
 from octosplat.plugins import get_registry
-from octosplat.robot.config import RobotConfig
-from octosplat.robot.model import ArmModel
-from octosplat.robot.reachability import ReachabilityTable
 
 
 def _vp(kind: str, gain: float = 0.0) -> Viewpoint:
@@ -74,25 +70,16 @@ def test_informative_voxels_see_unknown_space_only():
 HOME = np.array([0.0, 0.0, np.pi / 2, 0.0, np.pi / 2, 0.0])  # arm raised, camera looking down
 
 
-@pytest.fixture(scope="module")
-def world():
-    registry = get_registry()
-    scene_cls = registry.get("scene", "greenhouse")
-    scene = scene_cls(scene_cls.Config(depth_noise={"enabled": False}))
-    arm = ArmModel(RobotConfig(grid=[24, 17, 17, 12, 13]))
-    table = ReachabilityTable.build(arm)
-    truth = scene.ground_truth()
-    points = np.asarray(truth.points, dtype=np.float64)
-    targets = targets_from_gaussians(points, np.tile([0.05, 0.9, 0.05], (len(points), 1)))
-    gains = {
-        "exploration": registry.get("gain", "uvc")(registry.get("gain", "uvc").Config()),
-        "exploitation": registry.get("gain", "osamcep")(registry.get("gain", "osamcep").Config()),
-    }
-    return scene, table, targets, gains
+PLANNERS = [
+    pytest.param("graph", {}, id="graph"),
+    pytest.param("greedy", {}, id="greedy"),
+    pytest.param("greedy", {"k_exec": 3}, id="greedy-chained"),
+    pytest.param("nearest_tour", {}, id="third-party"),
+]
 
 
-def _planner(**options):
-    cls = get_registry().get("planner", "graph")
+def _planner(registry=None, name: str = "graph", **options):
+    cls = (registry or get_registry()).get("planner", name)
     return cls(cls.Config(**options))
 
 
@@ -102,9 +89,9 @@ def _current(table, T_base, q=HOME) -> Viewpoint:
     )
 
 
-def _check_executable(result, table, occupancy, T_base, current):
+def _check_executable(result, table, occupancy, T_base, current, most=4):
     arm = table.model
-    assert 0 < len(result.viewpoints) <= 4
+    assert 0 < len(result.viewpoints) <= most
     for vp in result.viewpoints:
         assert arm.within_limits(vp.joints).all()
         np.testing.assert_allclose(arm.camera_pose_world(vp.joints, T_base)[0], vp.T_world_cam, atol=1e-9)
@@ -117,20 +104,31 @@ def _check_executable(result, table, occupancy, T_base, current):
         assert not checker.segments_collide(q[:-1], q[1:]).any()  # and so is every next one
     c = result.counts
     assert c["sampled"] >= c["reachable"] >= c["collision_free"] >= c["top_k"] >= c["executed"]
+    assert c["executed"] == len(result.viewpoints) and c["cut"] == 0
     assert set(STAGES) <= set(result.timings) and result.timings["total"] > 0
+    assert all(result.timings[s] > 0 for s in STAGES)
 
 
-def test_planning_steps_on_a_simulated_row(world):
+@pytest.mark.parametrize(("name", "options"), PLANNERS)
+def test_planning_steps_on_a_simulated_row(world, registry, name, options):
     scene, table, targets, gains = world
     T_base = scene.base_waypoints()[0]
     occupancy = _map()
     current = _current(table, T_base)
     K = CameraIntrinsics.from_fov(160, 120, 69.4)
-    kinds = []
-    for _ in range(2):
-        result = plan_step(occupancy, table, _planner(), gains, current, T_base, SamplerConfig(), targets, K)
-        _check_executable(result, table, occupancy, T_base, current)
+    planner = _planner(registry, name, **options)
+    most = {"graph": 4, "greedy": options.get("k_exec", 1), "nearest_tour": 4}[name]
+    kinds, blocked = [], 0
+    while len(kinds) < 6:
+        result = plan_step(occupancy, table, planner, gains, current, T_base, SamplerConfig(), targets, K)
+        _check_executable(result, table, occupancy, T_base, current, most)
+        # the map blocks some motions between the candidates the planner chose from
+        checker = CollisionChecker(occupancy, table.model, T_base, current.joints, SamplerConfig().collision)
+        q = np.stack([vp.joints for vp in result.candidates])
+        i, j = np.triu_indices(len(q), 1)
+        blocked += int(checker.segments_collide(q[i], q[j]).sum())
         assert all(0.0 <= vp.gain <= 1.0 for vp in result.candidates)
+        assert all(any(vp is c for c in result.candidates) for vp in result.viewpoints)
         for vp in result.viewpoints:
             frame = scene.observe(K, vp.T_world_cam)
             gt = frame.ground_truth
@@ -139,6 +137,7 @@ def test_planning_steps_on_a_simulated_row(world):
         current = Viewpoint(vp.T_world_cam, kind="current", joints=vp.joints, T_world_base=T_base)
     assert len(occupancy.occupied_points(int(SemanticClass.FRUIT))) > 0
     assert "exploitation" in kinds
+    assert blocked > 0
 
 
 def test_union_utility_plans_too(world):
