@@ -180,10 +180,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """Reproduce the paper's tables on the embedded benchmark."""
-    from octosplat.pipeline.bench import bench
+    from octosplat.pipeline.bench import bench, parse_scenes
     from octosplat.pipeline.bench_report import targets
 
-    data = bench(args.out, scenes=args.scenes, configs=args.configs, timeout=args.timeout)
+    scenes = parse_scenes(args.scene) if args.scene else args.scenes
+    data = bench(
+        args.out, scenes=scenes, configs=args.configs, timeout=args.timeout, protocol=args.protocol
+    )
     print(f"bench: {args.out}/bench.json, {args.out}/report.md")
     for claim, ok, detail in targets(data):
         mark = {True: "met", False: "NOT met", None: "not measured"}[ok]
@@ -245,6 +248,16 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="Reproduce the paper's tables on the embedded benchmark.")
     b.add_argument(
         "--scenes", type=int, default=1, help="Scenes (of 30: rows 1-6 x replicas 1-5); 30 = full."
+    )
+    b.add_argument(
+        "--scene", help="Explicit scenes instead of --scenes: rows '2-6', or 'ROW:REPLICA,...' (2:1,5:3)."
+    )
+    b.add_argument(
+        "--protocol",
+        choices=("active", "fixed"),
+        default="active",
+        help="active: every condition its own active loop (the paper's); fixed: one recorded trajectory "
+        "per scene, every condition mapped on it with the noise drawn again (paired comparisons).",
     )
     b.add_argument("--out", default="runs/bench", help="Bench folder (finished experiments are reused).")
     b.add_argument("--configs", help="Folder with bench.yaml and bench_octomap_*.yaml (default: configs/).")

@@ -10,8 +10,9 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import PluginConfig
-from octosplat.core.types import CameraIntrinsics
+from octosplat.core.types import MAX_DEPTH_M, MAX_IMAGE_SIDE_PX, CameraIntrinsics
 from octosplat.eval.phenotyping import PhenotypingConfig
 from octosplat.eval.views import ViewMetricsConfig
 from octosplat.io.bag_topics import BagTopics
@@ -20,8 +21,8 @@ from octosplat.io.bag_topics import BagTopics
 class CameraConfig(PluginConfig):
     """The pinhole RGB-D camera on the arm's flange (OpenCV axes)."""
 
-    width: int = Field(640, gt=0, description="Image width in pixels.")
-    height: int = Field(480, gt=0, description="Image height in pixels.")
+    width: int = Field(640, gt=0, le=MAX_IMAGE_SIDE_PX, description="Image width in pixels.")
+    height: int = Field(480, gt=0, le=MAX_IMAGE_SIDE_PX, description="Image height in pixels.")
     hfov_deg: float = Field(
         60.0, gt=0, lt=180, description="Horizontal field of view in degrees; sets fx/fy when they are null."
     )
@@ -30,7 +31,7 @@ class CameraConfig(PluginConfig):
     cx: float | None = Field(None, ge=0, description="Principal point x in pixels (null: width / 2).")
     cy: float | None = Field(None, ge=0, description="Principal point y in pixels (null: height / 2).")
     max_depth: float = Field(
-        3.0, gt=0, description="Sensor's maximum depth in metres; farther reads as missing."
+        3.0, gt=0, le=MAX_DEPTH_M, description="Sensor's maximum depth in metres; farther reads as missing."
     )
 
     @model_validator(mode="after")
@@ -39,6 +40,10 @@ class CameraConfig(PluginConfig):
             raise ValueError(f"cx = {self.cx} lies outside the image width {self.width}")
         if self.cy is not None and self.cy > self.height:
             raise ValueError(f"cy = {self.cy} lies outside the image height {self.height}")
+        try:
+            self.intrinsics()
+        except ValidationError as e:
+            raise ValueError(str(e).removeprefix("intrinsics.")) from None
         return self
 
     def intrinsics(self) -> CameraIntrinsics:
@@ -58,10 +63,13 @@ class MissionConfig(PluginConfig):
         None, description="Indices of the base waypoints to visit (null: all of the scene's, six per row)."
     )
     viewpoints_per_waypoint: int = Field(
-        12, ge=1, description="Successful viewpoints to observe at each waypoint (the paper's 12)."
+        12, ge=1, le=10_000, description="Successful viewpoints to observe at each waypoint (the paper's 12)."
     )
     max_failures_per_waypoint: int = Field(
-        12, ge=0, description="Failed motions or rejected frames tolerated at a waypoint before moving on."
+        12,
+        ge=0,
+        le=100_000,
+        description="Failed motions or rejected frames tolerated at a waypoint before moving on.",
     )
     seed: int = Field(0, description="Seed of every random choice in the run.")
     device: Literal["auto", "cpu", "cuda"] = Field(
@@ -75,11 +83,23 @@ class MissionConfig(PluginConfig):
 
 
 class EvalConfig(PluginConfig):
-    """Evaluation against the scene's ground truth at the end of a run (simulation only)."""
+    """Evaluation against the scene's ground truth at the end of a run (simulation only).
 
-    enabled: bool = Field(True, description="Evaluate when the scene has ground truth.")
+    Whether the scene has ground truth is decided once, when the run is built: a scene has it
+    when it is a :class:`~octosplat.core.interfaces.GroundTruthScene` (the simulated scenes; not
+    the ``live`` scene).
+    """
+
+    enabled: Literal["auto"] | bool = Field(
+        "auto",
+        description="Evaluate against the scene's ground truth: auto where the scene has it (a live "
+        "scene skips it), true to require it (building a run on a scene without it is an error), "
+        "false never.",
+    )
     threshold: float = Field(0.01, gt=0, description="Distance threshold in metres for precision/recall/F1.")
-    novel_views: int = Field(8, ge=0, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU.")
+    novel_views: int = Field(
+        8, ge=0, le=10_000, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU."
+    )
     fruit_probability: float = Field(
         0.5, ge=0, le=1, description="A Gaussian counts as fruit when its fruit probability exceeds this."
     )
@@ -117,4 +137,10 @@ class BagConfig(PluginConfig):
     )
     camera_frame_is_optical: bool = Field(
         True, description="False when topics.camera_frame is a body frame (x forward, z up), not optical."
+    )
+    sensor_noise: Literal["recorded", "resimulate"] = Field(
+        "recorded",
+        description="replay maps the recorded colour and depth, or (resimulate) draws them again from the "
+        "recorded ground truth with the config's scene noise, as the live simulator draws them; with "
+        "topics.labels null the segmenter also draws its labels again (fixed-trajectory comparisons).",
     )

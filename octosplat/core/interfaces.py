@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -29,6 +29,10 @@ class PluginConfig(BaseModel):
 class BuildContext:
     """What a component may need beyond its own config when the pipeline builds it.
 
+    The pipeline fills the collaborators in build order: the transport first, then the scene
+    (which may observe through the transport), then the arm; every other part is built after
+    all three. A part built in isolation gets None for those it is not given.
+
     Attributes:
         pipeline: the validated pipeline config (the whole tree), or None in isolation.
         intrinsics: the camera the pipeline observes with, or None.
@@ -36,7 +40,10 @@ class BuildContext:
         device: torch device string (``"cpu"`` or ``"cuda"``).
         out_dir: the run folder, or None.
         registry: the plugin registry, for components that build sub-components.
-        shared: free-form objects shared between components (e.g. the scene for oracles).
+        transport: the run's :class:`Transport` (frames in, commands out), or None.
+        scene: the run's :class:`Scene` (what executors observe), or None.
+        arm: the robot arm model (:class:`octosplat.robot.model.ArmModel`), or None when the
+            run does not plan (offline replay).
     """
 
     pipeline: Any = None
@@ -45,7 +52,9 @@ class BuildContext:
     device: str = "cpu"
     out_dir: Any = None
     registry: Any = None
-    shared: dict[str, Any] = field(default_factory=dict)
+    transport: Transport | None = None
+    scene: Scene | None = None
+    arm: Any = None
 
 
 class Component(abc.ABC):
@@ -288,15 +297,79 @@ class Planner(Component):
 
 
 class Scene(Component):
-    """A world that can be observed: a simulator, or a live robot's camera stream."""
+    """A world that can be observed: a simulator, or a live robot's camera stream.
+
+    Scenes that know their true contents declare it by deriving from :class:`GroundTruthScene`;
+    the pipeline checks that once, when it builds a run (``eval.enabled``).
+    """
 
     @abc.abstractmethod
     def observe(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
-        """The frame a camera at ``T_world_cam`` sees now."""
+        """The frame a camera at ``T_world_cam`` [4, 4] (OpenCV axes to world) sees now."""
 
     def base_waypoints(self) -> list[np.ndarray]:
         """Mobile-base poses [4, 4] along the row, in visiting order (empty if not known)."""
         return []
+
+
+class FruitGroundTruth(Protocol):
+    """The true fruits of a scene's mapped area, at rest, in the world frame (metres).
+
+    Attributes:
+        points: [N, 3] float64 points uniformly covering every fruit surface.
+        volumes: [F] float64 volume of each fruit, cubic metres.
+        centroids: [F, 3] float64 volumetric centroid of each fruit.
+        clusters: [F] int64 fruit-cluster id of each fruit (fruits of one truss share one).
+        count: the number of fruits F.
+    """
+
+    points: np.ndarray
+    volumes: np.ndarray
+    centroids: np.ndarray
+    clusters: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """Number of fruits F."""
+        ...
+
+
+class GroundTruthScene(Scene):
+    """A scene that knows what it contains (a simulator): the capability end-of-run evaluation
+    needs. Reconstruction and phenotyping accuracy compare against :meth:`ground_truth`; novel-view
+    metrics render the map at :meth:`novel_view_poses` and compare with :meth:`observe_exact`.
+    """
+
+    @abc.abstractmethod
+    def ground_truth(self) -> FruitGroundTruth:
+        """The fruits of the mapped plants at rest (world frame, metres); the same object on
+        every call."""
+
+    @abc.abstractmethod
+    def novel_view_poses(self, n: int, seed: int = 0) -> list[np.ndarray]:
+        """Up to ``n`` held-out camera poses [4, 4] (OpenCV camera axes to world), for evaluation
+        only: a pure function of the scene and ``seed``, never used for mapping.
+
+        Raises:
+            ValidationError: naming ``n`` when it is negative.
+        """
+
+    @abc.abstractmethod
+    def observe_exact(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """The noise-free reference view from exactly ``T_world_cam`` [4, 4]: exact depth [H, W]
+        in metres, no colour noise, no pose error, ``ground_truth`` set; it does not advance the
+        scene's clock (the next :meth:`observe` is unaffected)."""
+
+
+class NoiseModelScene(Scene):
+    """A scene that knows its sensor's noise model (a simulator): the capability fixed-trajectory
+    comparisons need, where one recorded trajectory is mapped under several noise conditions."""
+
+    @abc.abstractmethod
+    def resimulate(self, frame: Frame) -> Frame:
+        """``frame`` with its colour and depth drawn again from ``frame.ground_truth`` (noise-free
+        colour and depth) with this scene's sensor noise, exactly as :meth:`observe` draws them
+        for frame ``frame.frame_id``; segmentation removed, pose kept."""
 
 
 class Executor(Component):

@@ -148,7 +148,11 @@ class ReplayStats:
         return int(sum(self.skipped.values()))
 
 
-_IMAGE_ROLES = ("color", "depth", "labels", "confidence", "gt_labels", "gt_depth", "gt_instances")
+_GT_ROLES = ("gt_labels", "gt_depth", "gt_instances")
+"""Ground-truth images a frame needs all of to carry :class:`GroundTruth`."""
+_GT_EXTRA_ROLES = ("gt_stuff", "gt_rgb", "gt_frame_id")
+"""Optional ground truth, taken when present."""
+_IMAGE_ROLES = ("color", "depth", "labels", "confidence", *_GT_ROLES, *_GT_EXTRA_ROLES)
 _EXPECTED = {
     **{r: IMAGE for r in _IMAGE_ROLES},
     "camera_info": CAMERA_INFO,
@@ -317,13 +321,13 @@ class BagFrameSource:
                     parts["confidence"] = conf
             elif "labels" in streams:
                 st.notes["no labels"] += 1
-            gt = {
-                r: streams[r].nearest(stamp, self.tol)
-                for r in ("gt_labels", "gt_depth", "gt_instances")
-                if r in streams
-            }
-            if len(gt) == 3 and all(v is not None for v in gt.values()):
+            gt = {r: streams[r].nearest(stamp, self.tol) for r in _GT_ROLES if r in streams}
+            if len(gt) == len(_GT_ROLES) and all(v is not None for v in gt.values()):
                 parts.update(gt)
+                for r in _GT_EXTRA_ROLES:
+                    extra = streams[r].nearest(stamp, self.tol) if r in streams else None
+                    if extra is not None:
+                        parts[r] = extra
             K = infos.nearest(stamp, self.tol)
             if K is None and infos:
                 K = infos.nearest(stamp, None)
@@ -386,6 +390,9 @@ class BagFrameSource:
             "gt_labels": decode_labels,
             "gt_depth": decode_depth,
             "gt_instances": decode_labels,
+            "gt_stuff": decode_labels,
+            "gt_rgb": decode_color,
+            "gt_frame_id": decode_labels,
         }
         for role, ordinal in parts.items():
             topic, raw = raws[ordinal]
@@ -415,7 +422,7 @@ class BagFrameSource:
                 labels=labels,
                 confidence=conf,
                 ground_truth=gt,
-                frame_id=st.frames,
+                frame_id=int(decoded["gt_frame_id"].ravel()[0]) if "gt_frame_id" in decoded else st.frames,
                 extras={"stamp_ns": stamp},
             )
         except ValidationError as e:
@@ -426,12 +433,19 @@ class BagFrameSource:
     @staticmethod
     def _ground_truth(decoded: dict[str, np.ndarray]) -> GroundTruth:
         shape = decoded["color"].shape[:2]
-        for role in ("gt_labels", "gt_instances", "gt_depth"):
-            if decoded[role].shape != shape:
+        for role in ("gt_labels", "gt_instances", "gt_depth", "gt_stuff", "gt_rgb"):
+            if role in decoded and decoded[role].shape[:2] != shape:
                 raise ValidationError(
                     f"frame.ground_truth.{role[3:]}", f"shape {decoded[role].shape}", f"{shape}"
                 )
-        return GroundTruth(decoded["gt_labels"], decoded["gt_instances"], decoded["gt_depth"])
+        stuff = decoded.get("gt_stuff")
+        return GroundTruth(
+            decoded["gt_labels"],
+            decoded["gt_instances"],
+            decoded["gt_depth"],
+            stuff=None if stuff is None else stuff.astype(bool),
+            rgb=decoded.get("gt_rgb"),
+        )
 
 
 def read_bag(path: str | Path, topics: BagTopics | None = None, **options: Any) -> Iterator[Frame]:

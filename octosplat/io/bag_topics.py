@@ -32,6 +32,16 @@ class BagTopics(PluginConfig):
     gt_instances: str | None = Field(
         "/octosplat/ground_truth/instances", description="Simulator instance ids."
     )
+    gt_stuff: str | None = Field(
+        "/octosplat/ground_truth/stuff", description="Simulator mask of amorphous surfaces (mono8, 0/1)."
+    )
+    gt_rgb: str | None = Field(
+        "/octosplat/ground_truth/color", description="Simulator noise-free colour (rgb8)."
+    )
+    gt_frame_id: str | None = Field(
+        "/octosplat/ground_truth/frame_id",
+        description="Simulator frame index (a 1x1 32SC1 image), which its noise draws are keyed on.",
+    )
     world_frame: str = Field("world", description="Frame the camera pose is expressed in.")
     camera_frame: str = Field(
         "camera_color_optical_frame", description="Camera frame name (an optical frame, REP 103)."

@@ -356,7 +356,8 @@ def frame_messages(frame: Any, topics: Any, stamp: int) -> list[tuple[str, Any]]
 
     Camera info, pose (``geometry_msgs/PoseStamped`` in ``topics.world_frame``), colour
     (``rgb8``), depth (``32FC1`` metres), and when present labels (``mono8``), confidence
-    (``32FC1``) and the simulator's ground truth. Topics set to None are left out.
+    (``32FC1``) and the simulator's ground truth (true classes, instances, noise-free depth and
+    colour, the stuff mask and the frame index). Topics set to None are left out.
 
     Args:
         frame: a :class:`~octosplat.core.types.Frame`.
@@ -378,4 +379,10 @@ def frame_messages(frame: Any, topics: Any, stamp: int) -> list[tuple[str, Any]]
         out.append((t.gt_labels, image_msg(np.asarray(gt.labels).astype(np.uint8), "mono8", s, cam)))
         out.append((t.gt_depth, image_msg(np.asarray(gt.depth, dtype=np.float32), "32FC1", s, cam)))
         out.append((t.gt_instances, image_msg(np.asarray(gt.instances).astype(np.int32), "32SC1", s, cam)))
+        if gt.stuff is not None:
+            out.append((t.gt_stuff, image_msg(np.asarray(gt.stuff).astype(np.uint8), "mono8", s, cam)))
+        if gt.rgb is not None:
+            out.append((t.gt_rgb, image_msg(np.asarray(gt.rgb, dtype=np.uint8), "rgb8", s, cam)))
+        index = np.full((1, 1), int(frame.frame_id), dtype=np.int32)
+        out.append((t.gt_frame_id, image_msg(index, "32SC1", s, cam)))
     return [(topic, msg) for topic, msg in out if topic is not None]

@@ -1,12 +1,22 @@
 """``octosplat bench``: the paper's tables on the embedded benchmark, ours beside the paper's.
 
-Protocol (the paper's): per scene, the hybrid loop (SGS + robust mapping + background pruning)
-runs actively in each of the four noise conditions and records its observations under combined
-noise; every backbone variant is then mapped offline on that recording (vanilla, robust
-mapping only, background pruning only, both), and the semantic-occupancy baselines (0.01 m,
-0.015 m) run their own active loops. Each experiment runs in its own process (clean peak
-memory) and writes an ordinary run folder; finished experiments are reused, so an interrupted
-bench continues where it stopped.
+Two protocols:
+
+* ``active`` (the paper's): per scene, the hybrid loop (SGS + robust mapping + background
+  pruning) runs actively in each of the four noise conditions and records its observations under
+  combined noise; every backbone variant is then mapped offline on that recording (vanilla,
+  robust mapping only, background pruning only, both), and the semantic-occupancy baselines
+  (0.01 m, 0.015 m) run their own active loops.
+* ``fixed``: per scene, one trajectory is recorded once by the hybrid loop under combined noise,
+  with the simulator's ground truth (true labels and instances, noise-free depth and colour, the
+  stuff mask, frame indices). Every noise condition and mixin set, and the 0.01 m occupancy
+  baseline, is then mapped offline on exactly those poses, the noise drawn again at replay time
+  as the live simulator draws it (``bag.sensor_noise: resimulate``). Conditions differ only in
+  what they are meant to differ in, so per-scene paired differences measure the method, not
+  planner luck; the replay of the recorded condition reproduces the live run.
+
+Each experiment runs in its own process (clean peak memory) and writes an ordinary run folder;
+finished experiments are reused, so an interrupted bench continues where it stopped.
 """
 
 from __future__ import annotations
@@ -41,6 +51,9 @@ MIXINS = {
     "_bp": "[background_pruning]",
     "_ours": "[robust_mapping,background_pruning]",
 }
+PROTOCOLS = ("active", "fixed")
+RESIMULATE = ["bag.sensor_noise=resimulate", "bag.topics.labels=null", "bag.topics.confidence=null"]
+"""Replay overrides of the fixed protocol: colour, depth and labels drawn again from ground truth."""
 RECON = ("chamfer_m", "precision", "recall", "f1")
 VIEWS = ("psnr", "ssim", "depth_l1_m", "miou")
 
@@ -52,21 +65,48 @@ def scene_list(n: int) -> list[tuple[int, int]]:
     return order[: max(0, min(n, len(order)))]
 
 
+def scene_name(scene: tuple[int, int]) -> str:
+    """``row{R}_rep{K}``, the folder and pairing key of a scene."""
+    return f"row{scene[0]}_rep{scene[1]}"
+
+
 @dataclass
 class Experiment:
-    """One run folder of the bench."""
+    """One run folder of the bench.
+
+    Attributes:
+        name: the method (``hybrid``, ``sgs_ours``, ``octomap_0.01m``, ...).
+        condition: the noise condition (a key of :data:`CONDITIONS`).
+        scene: (row, replica).
+        kind: ``run`` (active loop) or ``replay`` (offline on the scene's recording).
+        config: the config file, in the bench's config folder.
+        overrides: ``--set`` values.
+        record: record the observations (the recording the scene's replays map).
+        protocol: ``active`` (recording per condition folder) or ``fixed`` (one per scene).
+    """
 
     name: str
     condition: str
     scene: tuple[int, int]
-    kind: str = "run"  # "run" (active loop) or "replay" (offline on the hybrid recording)
+    kind: str = "run"
     config: str = "bench.yaml"
     overrides: list[str] = field(default_factory=list)
     record: bool = False
+    protocol: str = "active"
+
+    @property
+    def key(self) -> str:
+        """``name@condition``, the experiment's key in paired comparisons."""
+        return f"{self.name}@{self.condition}"
 
     def folder(self, root: Path) -> Path:
-        row, rep = self.scene
-        return root / f"row{row}_rep{rep}" / self.condition.replace("/", "-") / self.name
+        return root / scene_name(self.scene) / self.condition.replace("/", "-") / self.name
+
+    def bag(self, root: Path) -> Path:
+        """The recording this experiment writes (``record``) or replays."""
+        if self.protocol == "fixed":
+            return root / scene_name(self.scene) / "recording.bag"
+        return self.folder(root).parent / "hybrid.bag"
 
 
 def experiments(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Experiment]:
@@ -113,6 +153,62 @@ def experiments(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Exp
     return out
 
 
+def experiments_fixed(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Experiment]:
+    """Every experiment of the fixed-trajectory protocol, recordings first.
+
+    Per scene: the recording (the hybrid loop live under combined noise); SGS with both mixins in
+    every condition; under combined noise the full ablation (vanilla, robust mapping, background
+    pruning) and every other backbone vanilla and with both mixins; the 0.01 m occupancy baseline
+    in every condition, all replayed on the recording.
+    """
+    recordings, replays = [], []
+    for sc in scenes:
+        scene_set = [f"scene.row={sc[0]}", f"scene.replica={sc[1]}"]
+        recordings.append(
+            Experiment(
+                "hybrid",
+                COMBINED,
+                sc,
+                overrides=scene_set + CONDITIONS[COMBINED],
+                record=True,
+                protocol="fixed",
+            )
+        )
+        for cond, cond_set in CONDITIONS.items():
+            variants = {"sgs": {"_ours": MIXINS["_ours"]}}
+            if cond == COMBINED:
+                variants = {
+                    b: dict(MIXINS) if b == "sgs" else {"": "[]", "_ours": MIXINS["_ours"]} for b in backbones
+                }
+            for b, suffixes in variants.items():
+                for suffix, mixins in suffixes.items():
+                    replays.append(
+                        Experiment(
+                            f"{b}{suffix}",
+                            cond,
+                            sc,
+                            kind="replay",
+                            overrides=scene_set
+                            + cond_set
+                            + RESIMULATE
+                            + [f"backbone.type={b}", f"backbone.mixins={mixins}"],
+                            protocol="fixed",
+                        )
+                    )
+            replays.append(
+                Experiment(
+                    "octomap_0.01m",
+                    cond,
+                    sc,
+                    kind="replay",
+                    config="bench_octomap_0.01.yaml",
+                    overrides=scene_set + cond_set + RESIMULATE,
+                    protocol="fixed",
+                )
+            )
+    return recordings + replays
+
+
 def _run_one(exp: Experiment, root: Path, configs: Path, timeout: float | None) -> dict | None:
     folder = exp.folder(root)
     metrics_file = folder / "metrics.json"
@@ -123,7 +219,7 @@ def _run_one(exp: Experiment, root: Path, configs: Path, timeout: float | None) 
 
         shutil.rmtree(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
-    bag = exp.folder(root).parent / "hybrid.bag"
+    bag = exp.bag(root)
     sets = [a for o in exp.overrides for a in ("--set", o)]
     cli = [sys.executable, "-m", "octosplat.cli"]
     if exp.kind == "run":
@@ -179,24 +275,69 @@ def aggregate(results: dict[tuple[str, str], list[dict]]) -> dict[str, dict[str,
     return out
 
 
+def parse_scenes(text: str) -> list[tuple[int, int]]:
+    """Scenes from ``"2-6"`` (rows, replica 1), ``"2:1,5:3"`` (row:replica) or a mix.
+
+    Raises:
+        ValidationError: naming ``--scene`` for a malformed entry or one outside rows 1-6 and
+            replicas 1-5.
+    """
+    from octosplat.core.errors import ValidationError
+
+    out: list[tuple[int, int]] = []
+    for part in (p.strip() for p in text.split(",") if p.strip()):
+        try:
+            if ":" in part:
+                row, rep = (int(x) for x in part.split(":"))
+                items = [(row, rep)]
+            elif "-" in part:
+                lo, hi = (int(x) for x in part.split("-"))
+                items = [(r, 1) for r in range(lo, hi + 1)]
+            else:
+                items = [(int(part), 1)]
+        except ValueError:
+            raise ValidationError("--scene", part, "ROW, ROW-ROW or ROW:REPLICA") from None
+        for row, rep in items:
+            if not (1 <= row <= 6 and 1 <= rep <= 5):
+                raise ValidationError("--scene", part, "rows 1-6 and replicas 1-5")
+            if (row, rep) not in out:
+                out.append((row, rep))
+    return out
+
+
 def bench(
     out_dir: str | Path = "runs/bench",
-    scenes: int = 1,
+    scenes: int | list[tuple[int, int]] = 1,
     configs: str | Path | None = None,
     timeout: float | None = None,
+    protocol: str = "active",
 ) -> dict:
-    """Run (or continue) the bench and write ``bench.json`` and ``report.md``; returns bench.json."""
+    """Run (or continue) the bench and write ``bench.json`` and ``report.md``; returns bench.json.
+
+    Args:
+        out_dir: the bench folder (finished experiments in it are reused).
+        scenes: the first N of :func:`scene_list`, or explicit (row, replica) pairs.
+        configs: folder with bench.yaml and bench_octomap_*.yaml (default: configs/).
+        timeout: seconds allowed per experiment.
+        protocol: ``active`` or ``fixed`` (see the module docstring).
+    """
+    from octosplat.core.errors import ValidationError
+    from octosplat.pipeline.bench_paired import paired_results, reproduction
     from octosplat.pipeline.bench_report import write_bench_report
+    from octosplat.pipeline.provenance import provenance
     from octosplat.plugins import get_registry
 
+    if protocol not in PROTOCOLS:
+        raise ValidationError("--protocol", protocol, " or ".join(PROTOCOLS))
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     cfg_dir = Path(configs) if configs else ROOT_CONFIGS
     backbones = [b for b in ("sgs", "surfel2d", "gs3lam") if b in get_registry().names("backbone")]
-    chosen = scene_list(scenes)
+    chosen = scene_list(scenes) if isinstance(scenes, int) else list(scenes)
+    plan = experiments_fixed(chosen, backbones) if protocol == "fixed" else experiments(chosen, backbones)
     results: dict[tuple[str, str], list[dict]] = {}
     per_scene: list[dict] = []
-    for exp in experiments(chosen, backbones):
+    for exp in plan:
         m = _run_one(exp, root, cfg_dir, timeout)
         if m is None:
             continue
@@ -211,11 +352,16 @@ def bench(
             }
         )
     data = {
+        "protocol": protocol,
         "scenes": [{"row": r, "replica": k} for r, k in chosen],
         "backbones": backbones,
+        "provenance": provenance(),
         "aggregate": aggregate(results),
         "runs": per_scene,
     }
+    if protocol == "fixed":
+        data["paired"] = paired_results(per_scene)
+        data["reproduction_f1"] = reproduction(per_scene)
     write_json(root / "bench.json", data)
     write_bench_report(root, data)
     return data

@@ -9,24 +9,24 @@ fails validation is skipped and counted; it never stops the run.
 from __future__ import annotations
 
 import logging
-import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from octosplat.core.errors import ValidationError
-from octosplat.core.types import Frame, Viewpoint
+from octosplat.core.types import Viewpoint
 from octosplat.pipeline.build import Components
-from octosplat.pipeline.timing import ViewpointTiming, cuda_peak_mb, peak_rss_mb
+from octosplat.pipeline.mapper import Mapper, MappingLog
+from octosplat.pipeline.timing import ViewpointTiming
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class LoopState:
-    """Everything the loop needs to continue after a checkpoint (plain data only).
+class LoopState(MappingLog):
+    """Everything the loop needs to continue after a checkpoint (plain data only): the
+    :class:`~octosplat.pipeline.mapper.MappingLog` of what was mapped, and the mission's place.
 
     Attributes:
         waypoint_cursor: index into the visited waypoint list.
@@ -34,10 +34,6 @@ class LoopState:
         failures: failed motions / rejected frames at the current waypoint.
         queue: planned viewpoints not executed yet.
         current: the camera's current viewpoint (pose and joints), or None before the first.
-        viewpoints: successful viewpoints so far (all waypoints).
-        camera_path: [M, 3] executed camera positions.
-        timings: one timings.csv row per successful viewpoint.
-        counters: rejected frames, failed motions, empty plans, ...
         done: the mission finished.
     """
 
@@ -46,15 +42,7 @@ class LoopState:
     failures: int = 0
     queue: list[Viewpoint] = field(default_factory=list)
     current: Viewpoint | None = None
-    viewpoints: int = 0
-    camera_path: list[list[float]] = field(default_factory=list)
-    timings: list[dict] = field(default_factory=list)
-    counters: dict[str, int] = field(default_factory=dict)
     done: bool = False
-
-    def count(self, key: str, n: int = 1) -> None:
-        """Add ``n`` to counter ``key``."""
-        self.counters[key] = self.counters.get(key, 0) + n
 
     # -- plain-data round trip for checkpoints ---------------------------------------------
     def as_tree(self) -> dict[str, Any]:
@@ -119,8 +107,9 @@ def gaussian_class_probs(backbone: Any) -> np.ndarray:
     return np.asarray(p, dtype=np.float64)
 
 
-class ActiveMapper:
-    """Runs the active-mapping mission over a scene's base waypoints.
+class ActiveLoop:
+    """Runs the active-mapping mission over a scene's base waypoints: plan, execute, then map
+    each frame through a :class:`~octosplat.pipeline.mapper.Mapper`.
 
     Args:
         config: the validated pipeline config.
@@ -151,21 +140,11 @@ class ActiveMapper:
             self.waypoints = [all_waypoints[i] for i in wanted]
         if not self.waypoints:
             raise ValidationError("scene", type(self.c.scene).__name__, "a scene with base waypoints")
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="octosplat-map")
-
-    def _init_offline(self, config: Any, components: Components) -> None:
-        """Set up only the mapping half (segment + map), for replaying recorded frames."""
-        self.config = config
-        self.c = components
-        self.on_viewpoint = None
-        self.progress = None
-        self.state = LoopState()
-        self.waypoints = []
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="octosplat-map")
+        self.mapper = Mapper.from_config(config, components)
 
     def close(self) -> None:
         """Stop the mapping threads."""
-        self._pool.shutdown(wait=True)
+        self.mapper.close()
 
     @property
     def total_viewpoints(self) -> int:
@@ -219,39 +198,6 @@ class ActiveMapper:
         log.debug("plan: %s -> %d viewpoints", result.counts, len(result.viewpoints))
         return list(result.viewpoints)
 
-    def segment(self, frame: Frame, timing: ViewpointTiming) -> Frame:
-        """The frame with the segmenter's labels and confidence (validated)."""
-        with timing.phase("segmentation"):
-            seg = self.c.segmenter.segment(frame)
-            return frame.with_segmentation(seg.labels, seg.confidence)
-
-    def map(self, frame: Frame, timing: ViewpointTiming) -> None:
-        """Integrate occupancy and map splats, concurrently when configured (Parallel Mapping)."""
-
-        def occupancy() -> Any:
-            t0 = time.perf_counter()
-            stats = self.c.occupancy.integrate(frame)
-            timing.seconds["occupancy_mapping"] = time.perf_counter() - t0
-            return stats
-
-        def splats() -> Any:
-            t0 = time.perf_counter()
-            added = self.c.backbone.add_frame(frame)
-            stats = self.c.backbone.optimize(self.config.backbone.iterations)
-            timing.seconds["splat_mapping"] = time.perf_counter() - t0
-            return added, stats
-
-        with timing.phase("mapping"):
-            if self.c.backbone is None:
-                occupancy()
-            elif self.config.mission.parallel_mapping:
-                futures = [self._pool.submit(occupancy), self._pool.submit(splats)]
-                for f in futures:
-                    f.result()
-            else:
-                occupancy()
-                splats()
-
     def step(self) -> bool:
         """Execute one viewpoint (planning first when nothing is queued); False when done."""
         s, mission = self.state, self.config.mission
@@ -283,24 +229,12 @@ class ActiveMapper:
             s.count("failed_motions")
             s.failures += 1
             return True
-        try:
-            frame = self.segment(frame, timing)
-        except ValidationError as e:
-            s.count("rejected_frames")
+        frame = self.mapper.process(frame, s, timing)
+        if frame is None:
             s.failures += 1
-            log.warning("frame rejected: %s", e)
             return True
-        if not frame.valid_depth_mask().any():
-            s.count("frames_without_depth")
-        self.map(frame, timing)
         s.current = vp
         s.successes += 1
-        s.viewpoints += 1
-        s.camera_path.append(list(map(float, frame.camera_center)))
-        timing.num_gaussians = self.c.backbone.num_gaussians if self.c.backbone is not None else 0
-        timing.rss_mb = peak_rss_mb()
-        timing.cuda_mb = cuda_peak_mb()
-        s.timings.append(timing.row())
         if self.on_viewpoint is not None:
             self.on_viewpoint(self, frame, timing)
         if self.progress is not None:

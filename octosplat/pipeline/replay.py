@@ -1,30 +1,46 @@
 """Offline mapping of recorded observations: the paper's protocol for comparing backbones.
 
 Every frame of a rosbag2/MCAP bag (recorded by ``octosplat run --record`` or by another tool
-with the standard ROS 2 types) is mapped exactly as the live loop maps it — occupancy and
-splats — without planning. Frames without labels are segmented with the config's segmenter.
-The run folder gets the same outputs as a live run.
+with the standard ROS 2 types) is mapped by the same :class:`~octosplat.pipeline.mapper.Mapper`
+the live loop uses — occupancy and splats — without planning. Frames without labels are segmented
+with the config's segmenter. With ``bag.sensor_noise: resimulate`` a simulator recording is mapped
+under the config's noise condition: colour and depth are drawn again from the recorded ground
+truth exactly as the live simulator draws them (and labels too, when ``bag.topics.labels`` is
+null), so several conditions are compared on one trajectory. The run folder gets the same outputs
+as a live run.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from octosplat.core.errors import ValidationError
-from octosplat.pipeline.build import build_components
+from octosplat.core.interfaces import NoiseModelScene
+from octosplat.core.types import Frame
+from octosplat.pipeline.build import Components, build_components
 from octosplat.pipeline.evaluate import evaluate
-from octosplat.pipeline.loop import ActiveMapper
-from octosplat.pipeline.run import RunFolder, _set_threads
-from octosplat.pipeline.timing import ViewpointTiming, cuda_peak_mb, peak_rss_mb
+from octosplat.pipeline.mapper import Mapper, MappingLog
+from octosplat.pipeline.run import RunFolder
+from octosplat.pipeline.timing import ViewpointTiming
 
 log = logging.getLogger(__name__)
 
 
-def replay(bag: str | Path, config: Any, out_dir: str | Path | None = None) -> dict:
-    """Map every frame of ``bag`` with ``config``'s parts and write the run folder; returns metrics."""
+def replay(
+    bag: str | Path,
+    config: Any,
+    out_dir: str | Path | None = None,
+    on_mapped: Callable[[Components], None] | None = None,
+) -> dict:
+    """Map every frame of ``bag`` with ``config``'s parts and write the run folder; returns metrics.
+
+    ``on_mapped`` is called with the run's components after the last frame, before evaluation
+    (for diagnostics that read the maps).
+    """
     from octosplat.io.bag import BagFrameSource
 
     bag = Path(bag)
@@ -32,10 +48,7 @@ def replay(bag: str | Path, config: Any, out_dir: str | Path | None = None) -> d
         raise ValidationError("BAG", str(bag), "an existing rosbag2 folder or .mcap file")
     folder = RunFolder(out_dir or config.output.dir)
     folder.start(config)
-    _set_threads(config)
     c = build_components(config, folder.dir, need_planning=False)
-    mapper = ActiveMapper.__new__(ActiveMapper)  # the mapping half of the loop, without waypoints
-    ActiveMapper._init_offline(mapper, config, c)
     bc = config.bag
     source = BagFrameSource(
         bag,
@@ -45,32 +58,38 @@ def replay(bag: str | Path, config: Any, out_dir: str | Path | None = None) -> d
         camera_frame_is_optical=bc.camera_frame_is_optical,
         intrinsics=c.intrinsics,
     )
-    s = mapper.state
+    resimulate = bc.sensor_noise == "resimulate"
+    if resimulate and not isinstance(c.scene, NoiseModelScene):
+        raise ValidationError(
+            "bag.sensor_noise",
+            "resimulate",
+            f"a scene with a sensor noise model (scene.type is {config.scene.type!r})",
+        )
+    record = MappingLog()
     t0 = time.perf_counter()
-    try:
+    with Mapper.from_config(config, c, segment="missing") as mapper:
         for frame in source:
-            timing = ViewpointTiming(index=s.viewpoints, waypoint=-1)
-            try:
-                if frame.labels is None:
-                    frame = mapper.segment(frame, timing)
-            except ValidationError as e:
-                s.count("rejected_frames")
-                log.warning("frame rejected: %s", e)
-                continue
-            mapper.map(frame, timing)
-            s.viewpoints += 1
-            s.camera_path.append(list(map(float, frame.camera_center)))
-            timing.num_gaussians = c.backbone.num_gaussians if c.backbone is not None else 0
-            timing.rss_mb = peak_rss_mb()
-            timing.cuda_mb = cuda_peak_mb()
-            s.timings.append(timing.row())
-    finally:
-        mapper.close()
+            if resimulate:
+                try:
+                    frame = _resimulated(c.scene, frame, keep_labels=bc.topics.labels is not None)
+                except ValidationError as e:
+                    record.count("rejected_frames")
+                    log.warning("frame %d not resimulated: %s", frame.frame_id, e)
+                    continue
+            mapper.process(frame, record, ViewpointTiming(index=record.viewpoints, waypoint=-1))
     stats = source.stats
-    s.counters["rejected_frames"] = s.counters.get("rejected_frames", 0) + int(
-        getattr(stats, "total_skipped", 0)
-    )
-    if s.viewpoints == 0:
+    record.count("rejected_frames", int(getattr(stats, "total_skipped", 0)))
+    if record.viewpoints == 0:
         log.warning("no frame of %s could be replayed (%s)", bag, stats)
+    if on_mapped is not None:
+        on_mapped(c)
     ev = evaluate(config, c)
-    return folder.write_outputs(config, c, s, ev, time.perf_counter() - t0)
+    return folder.write_outputs(config, c, record, ev, time.perf_counter() - t0)
+
+
+def _resimulated(scene: NoiseModelScene, frame: Frame, keep_labels: bool) -> Frame:
+    """The frame with the scene's sensor noise drawn again (recorded labels kept if asked)."""
+    fresh = scene.resimulate(frame)
+    if keep_labels and frame.labels is not None:
+        return fresh.with_segmentation(frame.labels, frame.confidence)
+    return fresh

@@ -21,7 +21,9 @@ from octosplat.io.atomic import write_csv, write_json, write_text
 from octosplat.io.checkpoint import CheckpointDir
 from octosplat.pipeline.build import Components, build_components
 from octosplat.pipeline.evaluate import Evaluation, evaluate
-from octosplat.pipeline.loop import ActiveMapper, LoopState
+from octosplat.pipeline.loop import ActiveLoop, LoopState
+from octosplat.pipeline.mapper import MappingLog
+from octosplat.pipeline.provenance import provenance
 from octosplat.pipeline.timing import PHASES, peak_rss_mb, summarize
 
 log = logging.getLogger(__name__)
@@ -89,7 +91,7 @@ class RunFolder:
             self.recorder = None
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def checkpoint(self, mapper: ActiveMapper) -> None:
+    def checkpoint(self, mapper: ActiveLoop) -> None:
         """Save the whole run state atomically (loop, every component, RNG)."""
         state = {
             "loop": mapper.state.as_tree(),
@@ -100,7 +102,7 @@ class RunFolder:
             state, step=mapper.state.viewpoints, meta={"viewpoints": mapper.state.viewpoints}
         )
 
-    def restore(self, mapper: ActiveMapper) -> bool:
+    def restore(self, mapper: ActiveLoop) -> bool:
         """Load the latest checkpoint into ``mapper``; False when there is none."""
         loaded = self.checkpoints.load_latest()
         if loaded is None:
@@ -117,7 +119,7 @@ class RunFolder:
 
     # -- outputs -------------------------------------------------------------------------------
     def write_outputs(
-        self, config: Any, c: Components, loop: LoopState, ev: Evaluation, wall_s: float
+        self, config: Any, c: Components, loop: MappingLog, ev: Evaluation, wall_s: float
     ) -> dict:
         """metrics.json, timings.csv, PLYs, fruits.csv and report.md; returns the metrics."""
         from octosplat.eval.phenotyping import write_fruits_csv
@@ -130,6 +132,7 @@ class RunFolder:
         metrics["seconds_per_viewpoint"] = {k: round(v, 4) for k, v in per_vp.items()}
         metrics["viewpoints"] = loop.viewpoints
         metrics["wall_seconds"] = round(wall_s, 2)
+        metrics["provenance"] = provenance(config)
         metrics.update(
             {k: loop.counters.get(k, 0) for k in ("rejected_frames", "failed_motions", "empty_plans")}
         )
@@ -148,7 +151,7 @@ class RunFolder:
         return metrics
 
     def _report(
-        self, config: Any, c: Components, loop: LoopState, ev: Evaluation, metrics: dict, per_vp: dict
+        self, config: Any, c: Components, loop: MappingLog, ev: Evaluation, metrics: dict, per_vp: dict
     ) -> None:
         from octosplat.eval.report import view_panel, write_report
 
@@ -230,12 +233,11 @@ def run(
             raise ValidationError("config", None, "a pipeline config")
         folder = RunFolder(out_dir or config.output.dir)
         folder.start(config)
-    _set_threads(config)
     c = build_components(config, folder.dir)
     bar = _progress(config, progress)
     taken = [0]
 
-    def on_viewpoint(mapper: ActiveMapper, frame: Any, timing: Any) -> None:
+    def on_viewpoint(mapper: ActiveLoop, frame: Any, timing: Any) -> None:
         if folder.recorder is not None:
             folder.recorder.write(frame)
         if config.output.checkpoint:
@@ -244,7 +246,7 @@ def run(
         if stop_after is not None and taken[0] >= stop_after:
             raise _Stop()
 
-    mapper = ActiveMapper(config, c, on_viewpoint=on_viewpoint, progress=bar)
+    mapper = ActiveLoop(config, c, on_viewpoint=on_viewpoint, progress=bar)
     resumed = resume and folder.restore(mapper)
     folder.open_recorder(record or config.output.record, resumed)
     t0 = time.perf_counter()
@@ -266,13 +268,6 @@ def run(
 
 class _Stop(Exception):
     """Raised to end a run early after a checkpoint (crash-recovery tests)."""
-
-
-def _set_threads(config: Any) -> None:
-    import torch
-
-    if config.mission.threads:
-        torch.set_num_threads(config.mission.threads)
 
 
 def _progress(config: Any, progress: bool | None) -> Any:

@@ -24,7 +24,7 @@ from pydantic import Field
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.geometry import look_at, planar_pose
-from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
+from octosplat.core.interfaces import BuildContext, GroundTruthScene, NoiseModelScene, PluginConfig
 from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth, check_rigid
 from octosplat.sim import layouts
 from octosplat.sim.meshing import axis_angle
@@ -131,8 +131,12 @@ class RowPrior:
     plant_height: float
 
 
-class SimScene(Scene):
-    """A simulated scene: geometry built on construction (about a second), observed many times."""
+class SimScene(GroundTruthScene, NoiseModelScene):
+    """A simulated scene: geometry built on construction (about a second), observed many times.
+
+    It declares the ground-truth capability (:class:`~octosplat.core.interfaces.GroundTruthScene`):
+    fruit ground truth, held-out novel-view poses and exact reference views.
+    """
 
     Config: ClassVar[type[SimSceneConfig]]
 
@@ -187,14 +191,7 @@ class SimScene(Scene):
         self._set_sway(frame_id)
         T_true = self._perturbed(T_cmd, frame_id)
         res = self.renderer.render(intrinsics, T_true)
-        rgb = (
-            _rgb_noise(res.rgb, cfg.rgb_noise, frame_rng(cfg.seed, frame_id, 1))
-            if cfg.rgb_noise > 0
-            else res.rgb
-        )
-        depth = stereo_depth(
-            res.depth, res.rgb, intrinsics, cfg.depth_noise, frame_rng(cfg.seed, frame_id, 2)
-        )
+        rgb, depth = self.sensor_noise(res.rgb, res.depth, intrinsics, frame_id)
         if not np.any(res.depth > 0):
             log.warning(
                 "%s frame %d: the camera at %s sees no surface", self.name, frame_id, T_cmd[:3, 3].round(3)
@@ -213,8 +210,44 @@ class SimScene(Scene):
                 rgb=res.rgb,
             ),
             frame_id=frame_id,
-            extras={"T_world_cam_true": T_true, "scene": self.name, "stuff": self._stuff(res.instances)},
+            extras={"T_world_cam_true": T_true, "scene": self.name},
         )
+
+    def sensor_noise(
+        self, rgb: np.ndarray, depth: np.ndarray, intrinsics: CameraIntrinsics, frame_id: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The camera's noisy colour [H, W, 3] uint8 and depth [H, W] float32 (metres, 0 = no
+        measurement) from the noise-free ``rgb`` and ``depth`` of frame ``frame_id``.
+
+        A pure function of its arguments and the scene's noise config and seed: the same frame
+        gets the same noise live and when a recording is mapped again
+        (:meth:`resimulate`).
+        """
+        cfg = self.config
+        noisy_rgb = (
+            _rgb_noise(rgb, cfg.rgb_noise, frame_rng(cfg.seed, frame_id, 1)) if cfg.rgb_noise > 0 else rgb
+        )
+        noisy_depth = stereo_depth(depth, rgb, intrinsics, cfg.depth_noise, frame_rng(cfg.seed, frame_id, 2))
+        return noisy_rgb, noisy_depth
+
+    def resimulate(self, frame: Frame) -> Frame:
+        """``frame`` with its colour and depth drawn again from its ground truth with this scene's
+        sensor noise (:meth:`sensor_noise`), and without segmentation, so a recorded trajectory
+        can be mapped under any noise condition exactly as the live simulator would have seen it.
+
+        Raises:
+            ValidationError: naming ``frame.ground_truth`` when the frame lacks the noise-free
+                colour and depth.
+        """
+        gt = frame.ground_truth
+        if gt is None or gt.rgb is None:
+            raise ValidationError(
+                "frame.ground_truth.rgb",
+                None if gt is None else "missing",
+                "a recording with the simulator's noise-free colour and depth (record with --record)",
+            )
+        rgb, depth = self.sensor_noise(gt.rgb, gt.depth, frame.intrinsics, frame.frame_id)
+        return dataclasses.replace(frame, rgb=rgb, depth=depth, labels=None, confidence=None)
 
     def _stuff(self, instances: np.ndarray) -> np.ndarray:
         """[H, W] bool: pixels of amorphous surfaces (ground, walls) that a segmenter outputs no
@@ -240,7 +273,13 @@ class SimScene(Scene):
             depth=res.depth.copy(),
             intrinsics=intrinsics,
             T_world_cam=T,
-            ground_truth=GroundTruth(labels=res.labels, instances=res.instances, depth=res.depth),
+            ground_truth=GroundTruth(
+                labels=res.labels,
+                instances=res.instances,
+                depth=res.depth,
+                stuff=self._stuff(res.instances),
+                rgb=res.rgb,
+            ),
             frame_id=-1,
             extras={"T_world_cam_true": T, "scene": self.name},
         )

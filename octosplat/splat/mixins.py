@@ -91,6 +91,11 @@ class RobustMappingConfig(PluginConfig):
         description="Semantic pixel weight = confidence ** this (paper: 2; the authors' code used 3).",
     )
     neutral_init: bool = Field(True, description="Start new Gaussians with neutral semantics.")
+    evidence_steps: bool = Field(
+        False,
+        description="Semantic steps grow with the confidence-weighted evidence a Gaussian receives "
+        "(Adam would normalise the confidence weighting away; see GaussianStore.set_evidence_steps).",
+    )
 
 
 def foreground_mask(targets: MappingTargets, tau: float) -> Tensor:
@@ -110,6 +115,10 @@ class RobustMapping(BackboneMixin):
 
     name = "robust_mapping"
     Config = RobustMappingConfig
+
+    def attach(self, backbone: GaussianBackbone) -> None:
+        if self.config.evidence_steps:
+            backbone.store.set_evidence_steps(backbone.semantic_key)
 
     def on_new_gaussians(self, backbone: GaussianBackbone, new: NewGaussians) -> None:
         if self.config.neutral_init:

@@ -89,6 +89,7 @@ class GaussianStore:
         self._eps = eps
         self._betas = betas
         self._fused = fused
+        self._evidence_steps: set[str] = set()
         self._tensors: dict[str, Tensor] = {name: self._empty(spec) for name, spec in self.specs.items()}
         self.optimizer = self._new_optimizer()
 
@@ -164,9 +165,37 @@ class GaussianStore:
         """Drop the gradients of every trainable field."""
         self.optimizer.zero_grad(set_to_none=True)
 
+    def set_evidence_steps(self, name: str, enabled: bool = True) -> None:
+        """Make the steps of trainable field ``name`` grow with the evidence each row receives.
+
+        Adam divides each element's step by its own gradient RMS, so a Gaussian that only ever
+        receives weak gradients (low-confidence labels, a faint blending weight) moves as fast as
+        a well-supervised one, and any per-pixel loss weighting is normalised away. With evidence
+        steps, the field's Adam epsilon is set before every step to the RMS of the field's
+        non-zero gradient rows: a row whose gradient is well below that RMS moves in proportion to
+        its gradient (as with SGD), one at or above it takes about half an Adam step.
+        """
+        self._group(name)
+        if enabled:
+            self._evidence_steps.add(name)
+        else:
+            self._evidence_steps.discard(name)
+
     def step(self) -> None:
         """One Adam step over every trainable field that has a gradient."""
+        for name in self._evidence_steps:
+            self._group(name)["eps"] = self._evidence_eps(name)
         self.optimizer.step()
+
+    def _evidence_eps(self, name: str) -> float:
+        grad = self._tensors[name].grad
+        if grad is None or grad.numel() == 0:
+            return self._eps
+        g = grad.detach().reshape(len(grad), -1)
+        active = g.abs().amax(dim=1) > 0
+        if not bool(active.any()):
+            return self._eps
+        return max(float(g[active].square().mean().sqrt()), self._eps)
 
     def nbytes(self) -> dict[str, int]:
         """Bytes held by the field values and by the Adam state."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import signal
@@ -82,6 +83,28 @@ def _assert_same_frame(a: Frame, b: Frame) -> None:
         for name in ("labels", "instances", "depth"):
             x, y = getattr(a.ground_truth, name), getattr(b.ground_truth, name)
             assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
+
+
+def test_simulator_ground_truth_round_trips_with_its_frame_index(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    frames = []
+    for i, f in enumerate(_frames(3)):
+        gt = f.ground_truth
+        full = GroundTruth(
+            gt.labels,
+            gt.instances,
+            gt.depth,
+            stuff=rng.uniform(size=(H, W)) < 0.3,
+            rgb=rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+        )
+        frames.append(dataclasses.replace(f, ground_truth=full, frame_id=10 + 7 * i))
+    out = list(BagFrameSource(_record(tmp_path / "gt", frames)))
+    assert [f.frame_id for f in out] == [10, 17, 24]  # the simulator's indices, not the bag order
+    for a, b in zip(frames, out):
+        _assert_same_frame(a, b)
+        assert b.ground_truth.stuff.dtype == bool
+        assert np.array_equal(a.ground_truth.stuff, b.ground_truth.stuff)
+        assert np.array_equal(a.ground_truth.rgb, b.ground_truth.rgb)
 
 
 def test_record_then_replay_gives_identical_frames(tmp_path: Path) -> None:

@@ -92,3 +92,72 @@ def test_targets_are_judged_from_the_numbers(tmp_path):
     report = write_bench_report(tmp_path, data).read_text()
     assert "0.930 ± 0.000 (0.946 ± 0.016)" in report  # ours beside the paper's SGS (Ours) F1
     assert (tmp_path / "figures" / "f1_noise.png").exists()
+
+
+def test_fixed_protocol_records_once_per_scene_then_replays_every_condition_on_it(tmp_path):
+    from octosplat.pipeline.bench import RESIMULATE, experiments_fixed
+
+    exps = experiments_fixed([(2, 1), (5, 3)], ["sgs", "surfel2d"])
+    recordings = [e for e in exps if e.record]
+    assert [e.scene for e in recordings] == [(2, 1), (5, 3)] and exps[:2] == recordings
+    assert all(e.kind == "run" and e.condition == COMBINED for e in recordings)
+    replays = [e for e in exps if e.kind == "replay"]
+    assert len(replays) == len(exps) - 2
+    for e in replays:
+        assert all(o in e.overrides for o in RESIMULATE)
+        rec = next(r for r in recordings if r.scene == e.scene)
+        assert e.bag(tmp_path) == rec.bag(tmp_path)  # every replay maps its scene's one recording
+    keys = {e.key for e in replays if e.scene == (2, 1)}
+    assert {f"sgs_ours@{c}" for c in CONDITIONS} <= keys
+    assert {f"octomap_0.01m@{c}" for c in CONDITIONS} <= keys
+    assert {f"sgs{s}@{COMBINED}" for s in ("", "_rm", "_bp", "_ours")} <= keys
+    assert {f"surfel2d@{COMBINED}", f"surfel2d_ours@{COMBINED}"} <= keys
+    assert "sgs@seg/none" not in keys  # the ablation runs under combined noise only
+
+
+def test_parse_scenes_accepts_rows_ranges_and_replicas():
+    from octosplat.core.errors import ValidationError
+    from octosplat.pipeline.bench import parse_scenes
+
+    assert parse_scenes("2-4,5:3,2") == [(2, 1), (3, 1), (4, 1), (5, 3)]
+    for bad in ("7", "2:6", "a-b", "1:2:3"):
+        with pytest.raises(ValidationError, match="--scene"):
+            parse_scenes(bad)
+
+
+def _run(name, cond, scene, **metrics):
+    return {"experiment": name, "condition": cond, "row": scene[0], "replica": scene[1], "metrics": metrics}
+
+
+def test_paired_results_pair_scenes_and_judge_targets_on_mean_or_interval():
+    from octosplat.pipeline.bench_paired import Comparison, paired_results, reproduction
+
+    scenes = [(2, 1), (3, 1), (5, 1)]
+    runs = []
+    for i, sc in enumerate(scenes):
+        runs += [
+            _run("sgs_ours", "none/none", sc, f1=0.90 + 0.01 * i),
+            _run("sgs_ours", "seg/none", sc, f1=0.88 + 0.01 * i, num_gaussians=30),
+            _run("sgs", "seg/none", sc, num_gaussians=100),
+            _run("hybrid", COMBINED, sc, f1=0.7),
+            _run("sgs_ours", COMBINED, sc, f1=0.7005),
+        ]
+    runs.append(_run("sgs_ours", "none/none", (6, 1), f1=0.5))  # unpaired: left out
+    comps = (
+        Comparison("seg", "f1", "sgs_ours@seg/none", "sgs_ours@none/none", target=(">=", -0.03, "mean")),
+        Comparison("strict", "f1", "sgs_ours@seg/none", "sgs_ours@none/none", target=(">", 0.0, "lower")),
+        Comparison(
+            "pruned", "num_gaussians", "sgs_ours@seg/none", "sgs@seg/none", kind="reduction",
+            target=(">=", 0.69, "mean"),
+        ),
+        Comparison("absent", "f1", "gs3lam@seg/none", "sgs@seg/none"),
+    )  # fmt: skip
+    out = {r["name"]: r for r in paired_results(runs, comps)}
+    assert set(out) == {"seg", "strict", "pruned"}
+    seg = out["seg"]
+    assert seg["n"] == 3 and seg["mean"] == pytest.approx(-0.02) and seg["met"] is True
+    assert seg["ci95"] == pytest.approx([-0.02, -0.02], abs=1e-9)
+    assert out["strict"]["met"] is False
+    assert out["pruned"]["mean"] == pytest.approx(0.70) and out["pruned"]["met"] is True
+    assert set(seg["per_scene"]) == {"row2_rep1", "row3_rep1", "row5_rep1"}
+    assert reproduction(runs) == pytest.approx({s: 0.0005 for s in ("row2_rep1", "row3_rep1", "row5_rep1")})

@@ -51,6 +51,14 @@ def reference_run(tmp_path_factory):
     return out, bag, metrics
 
 
+def test_metrics_state_their_provenance(reference_run):
+    out, _, _ = reference_run
+    prov = json.loads((out / "metrics.json").read_text())["provenance"]
+    assert len(prov["config_hash"]) == 16 and prov["cpu_count"] >= 1 and prov["threads"] >= 1
+    assert prov["commit"] is None or len(prov["commit"]) == 40
+    assert prov["dirty"] in (True, False, None) and prov["python"].count(".") == 2
+
+
 def test_smoke_run_writes_every_output_with_sane_values(reference_run):
     out, bag, m = reference_run
     for name in OUTPUTS:
@@ -120,6 +128,34 @@ def test_record_then_replay_gives_the_same_map(reference_run, tmp_path):
     a = read_gaussian_ply(out / "gaussians.ply").means
     b = read_gaussian_ply(tmp_path / "replayed" / "gaussians.ply").means
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_replay_with_the_noise_drawn_again_reproduces_the_live_run(reference_run, tmp_path):
+    # The recording carries the simulator's ground truth; colour, depth and labels are drawn
+    # again at replay time, exactly as the live simulator drew them.
+    out, bag, ref = reference_run
+    sets = ["bag.sensor_noise=resimulate", "bag.topics.labels=null", "bag.topics.confidence=null"]
+    m = replay(bag, load_config(SMOKE, sets), tmp_path / "resimulated")
+    for k in COMPARED:
+        assert m[k] == pytest.approx(ref[k], rel=1e-6), k
+
+
+def test_replay_under_another_noise_condition_maps_other_frames(reference_run, tmp_path):
+    _, bag, ref = reference_run
+    sets = [
+        "bag.sensor_noise=resimulate",
+        "bag.topics.labels=null",
+        "bag.topics.confidence=null",
+        "segmenter.type=oracle",
+        "scene.depth_noise.enabled=false",
+    ]
+    seen: dict = {}
+    m = replay(bag, load_config(SMOKE, sets), tmp_path / "clean", on_mapped=lambda c: seen.update(c=c))
+    assert m["viewpoints"] == ref["viewpoints"]
+    assert m["num_gaussians"] != ref["num_gaussians"]
+    # oracle labels and exact depth: every keyframe holds the true classes and depth
+    kf = seen["c"].backbone.keyframes[0]
+    assert float(kf.confidence.min()) == 1.0
 
 
 def test_a_run_folder_is_never_overwritten(reference_run):

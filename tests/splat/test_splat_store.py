@@ -206,3 +206,22 @@ def test_nbytes_counts_fields_and_adam_state() -> None:
     assert store.nbytes() == {"fields": 10 * (3 * 4 + 3 * 4 + 8), "adam": 0}
     _train(store, torch.randn(10, 3), 1)
     assert store.nbytes()["adam"] >= 2 * 10 * (3 + 3) * 4
+
+
+def test_evidence_steps_scale_a_weak_gradient_down_where_adam_would_not() -> None:
+    def steps(evidence: bool) -> torch.Tensor:
+        store = GaussianStore({"semantics": FieldSpec((3,), lr=0.1)})
+        store.add({"semantics": torch.zeros(3, 3)})
+        if evidence:
+            store.set_evidence_steps("semantics")
+        # row 0 strongly supervised, row 1 weakly (1/50 of the pull), row 2 not at all
+        weight = torch.tensor([1.0, 0.02, 0.0])[:, None]
+        (weight * (store["semantics"] - 1.0).abs()).sum().backward()
+        store.step()
+        return store["semantics"].detach()[:, 0].clone()
+
+    adam, evidence = steps(False), steps(True)
+    assert adam[0] == pytest.approx(0.1) and adam[1] == pytest.approx(0.1)  # Adam: the same step
+    assert adam[2] == 0.0 and evidence[2] == 0.0
+    assert 0.03 < float(evidence[0]) < 0.1
+    assert float(evidence[1]) < 0.05 * float(evidence[0])  # in proportion to its evidence
