@@ -5,10 +5,17 @@ then the file itself, then ``--set a.b=value`` overrides (values parsed as YAML)
 key by key; lists and scalars replace; a mapping whose ``type`` changes replaces the old one
 (so options of the previous plugin do not linger). Every value remembers where it was set, so
 validation errors can point at ``file:line:column``.
+
+Reading is bounded, so no file can hang or exhaust a run: a config (and every file ``extends``
+names) must be a regular file of at most :data:`MAX_CONFIG_BYTES`, UTF-8 text holding a
+non-empty mapping; at most :data:`MAX_ALIASES` YAML aliases, :data:`MAX_NODES` values after
+alias expansion and :data:`MAX_DEPTH` nesting levels. Each violation is one ConfigError line.
 """
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -18,6 +25,35 @@ import yaml
 from octosplat.core.errors import ConfigError
 
 Path_ = tuple[Any, ...]
+
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest config file read, bytes (1 MiB; shipped configs are a few KiB)."""
+MAX_ALIASES = 256
+"""Most YAML aliases (``*name``) in one file."""
+MAX_NODES = 100_000
+"""Most YAML values in one file once aliases are expanded (stops alias "bombs")."""
+MAX_DEPTH = 64
+"""Deepest nesting of mappings and lists in one file."""
+MAX_FILES = 64
+"""Most files one config may read through its ``extends`` chain (each file read counts)."""
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """A safe loader that refuses more than :data:`MAX_ALIASES` aliases while composing."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self.aliases = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # noqa: D102
+        if self.check_event(yaml.AliasEvent):
+            self.aliases += 1
+            if self.aliases > MAX_ALIASES:
+                mark = self.peek_event().start_mark
+                raise yaml.composer.ComposerError(
+                    None, None, f"more than {MAX_ALIASES} aliases (*name) in one file", mark
+                )
+        return super().compose_node(parent, index)
 
 
 @dataclass(frozen=True)
@@ -51,8 +87,24 @@ class Layered:
         return None
 
 
-def _node_to_python(node: yaml.Node, file: str, path: Path_, sources: dict[Path_, Source]) -> Any:
-    """Convert a composed YAML node, recording the start mark of every value."""
+def _node_to_python(
+    node: yaml.Node, file: str, path: Path_, sources: dict[Path_, Source], budget: list[int] | None = None
+) -> Any:
+    """Convert a composed YAML node, recording the start mark of every value.
+
+    ``budget`` is a one-element list holding how many more values may be converted (shared by
+    the whole walk, so expanded aliases count every time they are used).
+
+    Raises:
+        ConfigError: beyond :data:`MAX_NODES` values or :data:`MAX_DEPTH` levels.
+    """
+    budget = [MAX_NODES] if budget is None else budget
+    budget[0] -= 1
+    where = f"{file}:{node.start_mark.line + 1}:{node.start_mark.column + 1}"
+    if budget[0] < 0:
+        raise ConfigError([f"{where}: more than {MAX_NODES} values once aliases are expanded"])
+    if len(path) > MAX_DEPTH:
+        raise ConfigError([f"{where}: nested deeper than {MAX_DEPTH} levels"])
     sources[path] = Source(file, node.start_mark.line + 1, node.start_mark.column + 1)
     if isinstance(node, yaml.MappingNode):
         out: dict[Any, Any] = {}
@@ -65,46 +117,116 @@ def _node_to_python(node: yaml.Node, file: str, path: Path_, sources: dict[Path_
                         f"duplicate key {key!r}"
                     ]
                 )
-            out[key] = _node_to_python(value_node, file, path + (key,), sources)
+            out[key] = _node_to_python(value_node, file, path + (key,), sources, budget)
         return out
     if isinstance(node, yaml.SequenceNode):
-        return [_node_to_python(v, file, path + (i,), sources) for i, v in enumerate(node.value)]
+        return [_node_to_python(v, file, path + (i,), sources, budget) for i, v in enumerate(node.value)]
     return _scalar(node)
 
 
 def _scalar(node: yaml.Node) -> Any:
     """Construct a scalar (or a key) exactly as ``yaml.safe_load`` would."""
-    return yaml.SafeLoader("").construct_object(node, deep=True)
+    return yaml.constructor.SafeConstructor().construct_object(node, deep=True)
+
+
+def _expanded_size(node: yaml.Node, memo: dict[int, int], depth: int = 0) -> int:
+    """How many values ``node`` stands for once every alias is expanded (linear in the node graph)."""
+    key = id(node)
+    if key in memo:
+        return memo[key]
+    if depth > MAX_DEPTH:
+        return MAX_NODES + 1
+    memo[key] = MAX_NODES + 1  # a node inside itself (recursive alias) is too big
+    n = 1
+    if isinstance(node, yaml.MappingNode):
+        children = [c for pair in node.value for c in pair]
+    elif isinstance(node, yaml.SequenceNode):
+        children = node.value
+    else:
+        children = []
+    for child in children:
+        n += _expanded_size(child, memo, depth + 1)
+        if n > MAX_NODES:
+            break
+    memo[key] = n
+    return n
+
+
+def read_config_text(path: str | Path) -> str:
+    """The text of config file ``path``, read with bounds.
+
+    Raises:
+        ConfigError: one line naming the file when it is missing or unreadable, not a regular
+            file (a device, a pipe, a folder), larger than :data:`MAX_CONFIG_BYTES`, binary
+            (holds NUL bytes) or not UTF-8.
+    """
+    file = str(path)
+    try:
+        st = os.stat(path)
+    except OSError as e:
+        raise ConfigError([f"{file}: cannot read config: {e.strerror or e}"]) from None
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError([f"{file}: not a regular file (a config must be a YAML file)"])
+    if st.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError([f"{file}: {st.st_size} bytes, more than the {MAX_CONFIG_BYTES} a config may have"])
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as e:
+        raise ConfigError([f"{file}: cannot read config: {e.strerror or e}"]) from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError([f"{file}: more than the {MAX_CONFIG_BYTES} bytes a config may have"])
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        raise ConfigError([f"{file}: a binary file (NUL byte at offset {nul}), not YAML text"])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            [f"{file}: not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); save it as UTF-8"]
+        ) from None
 
 
 def read_yaml(path: Path) -> tuple[dict[str, Any], dict[Path_, Source]]:
     """Parse one YAML mapping with positions.
 
     Raises:
-        ConfigError: ``file:line:col: YAML syntax error ...`` or when the top level is not a mapping.
+        ConfigError: ``file:line:col: YAML syntax error ...``, for any problem
+            :func:`read_config_text` names, beyond the alias, size and depth bounds, or when the
+            file is empty or its top level is not a mapping.
     """
     file = str(path)
+    text = read_config_text(path)
+    loader = None
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError([f"{file}: cannot read config: {e.strerror or e}"]) from None
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        loader = _BoundedLoader(text)
+        node = loader.get_single_node()
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f"{file}:{mark.line + 1}:{mark.column + 1}" if mark else file
         problem = " ".join(p for p in (e.context, e.problem) if p)
         raise ConfigError([f"{where}: YAML syntax error: {problem}"]) from None
     except yaml.YAMLError as e:
-        raise ConfigError([f"{file}: YAML error: {e}"]) from None
-    if node is None:
-        return {}, {}
+        raise ConfigError([f"{file}: YAML error: {' '.join(str(e).split())}"]) from None
+    except RecursionError:
+        raise ConfigError([f"{file}: nested deeper than {MAX_DEPTH} levels"]) from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    if node is None or (isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"):
+        raise ConfigError([f"{file}: the config is empty; it must be a mapping of sections (scene:, ...)"])
+    if _expanded_size(node, {}) > MAX_NODES:
+        raise ConfigError(
+            [f"{file}: more than {MAX_NODES} values once aliases are expanded (a YAML alias bomb?)"]
+        )
     sources: dict[Path_, Source] = {}
     data = _node_to_python(node, file, (), sources)
     if not isinstance(data, dict):
         raise ConfigError(
             [f"{file}:1:1: the top level must be a mapping of sections, got {type(data).__name__}"]
         )
+    if not data:
+        raise ConfigError([f"{file}:1:1: the config is an empty mapping; it must set at least one section"])
     return data, sources
 
 
@@ -145,13 +267,22 @@ def _copy(value: Any) -> Any:
     return value
 
 
-def load_layers(path: str | Path, _chain: tuple[Path, ...] = ()) -> Layered:
-    """Read ``path`` and everything its ``extends`` key names, merged lowest first."""
+def load_layers(path: str | Path, _chain: tuple[Path, ...] = (), _reads: list[int] | None = None) -> Layered:
+    """Read ``path`` and everything its ``extends`` key names, merged lowest first.
+
+    Raises:
+        ConfigError: for a cycle, a missing parent, more than :data:`MAX_FILES` file reads, or
+            any problem :func:`read_yaml` reports.
+    """
     path = Path(path)
     resolved = path.resolve()
     if resolved in _chain:
         cycle = " -> ".join(str(p) for p in _chain + (resolved,))
         raise ConfigError([f"{path}: 'extends' forms a cycle: {cycle}"])
+    _reads = [0] if _reads is None else _reads
+    _reads[0] += 1
+    if _reads[0] > MAX_FILES:
+        raise ConfigError([f"{path}: 'extends' reads more than {MAX_FILES} files"])
     data, sources = read_yaml(path)
     parents = data.pop("extends", None)
     sources.pop(("extends",), None)
@@ -166,7 +297,7 @@ def load_layers(path: str | Path, _chain: tuple[Path, ...] = ()) -> Layered:
             parent = path.parent / name
             if not parent.exists():
                 raise ConfigError([f"{path}: 'extends' names {name!r}, which does not exist ({parent})"])
-            sub = load_layers(parent, _chain + (resolved,))
+            sub = load_layers(parent, _chain + (resolved,), _reads)
             merge(layered, sub.data, sub.sources)
             layered.files.extend(sub.files)
     merge(layered, data, sources)

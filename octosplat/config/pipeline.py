@@ -15,6 +15,7 @@ from typing import Annotated, Any, Union
 
 from pydantic import BaseModel, BeforeValidator, Field, ValidationError, create_model
 
+from octosplat.config.budget import check_memory_budget
 from octosplat.config.loader import Layered, apply_overrides, load_layers
 from octosplat.config.sections import BagConfig, CameraConfig, EvalConfig, MissionConfig, OutputConfig
 from octosplat.core.errors import ConfigError
@@ -282,14 +283,17 @@ def validate(layered: Layered, registry: Registry | None = None) -> BaseModel:
     """Validate merged config data into a pipeline config.
 
     Raises:
-        ConfigError: with one line per problem, each naming the source and the field path.
+        ConfigError: with one line per problem, each naming the source and the field path, also
+            when the run it describes would not fit in memory (:mod:`octosplat.config.budget`).
     """
     model = build_pipeline_model(registry)
     fill_default_types(layered.data)
     try:
-        return model.model_validate(layered.data)
+        config = model.model_validate(layered.data)
     except ValidationError as e:
         raise ConfigError(format_errors(e, layered, model)) from None
+    check_memory_budget(config, layered.source_of)
+    return config
 
 
 def load_config(

@@ -83,19 +83,9 @@ class MissionConfig(PluginConfig):
 
 
 class EvalConfig(PluginConfig):
-    """Evaluation against the scene's ground truth at the end of a run (simulation only).
+    """Evaluation against the scene's ground truth at the end of a run (simulation only)."""
 
-    Whether the scene has ground truth is decided once, when the run is built: a scene has it
-    when it is a :class:`~octosplat.core.interfaces.GroundTruthScene` (the simulated scenes; not
-    the ``live`` scene).
-    """
-
-    enabled: Literal["auto"] | bool = Field(
-        "auto",
-        description="Evaluate against the scene's ground truth: auto where the scene has it (a live "
-        "scene skips it), true to require it (building a run on a scene without it is an error), "
-        "false never.",
-    )
+    enabled: bool = Field(True, description="Evaluate when the scene has ground truth.")
     threshold: float = Field(0.01, gt=0, description="Distance threshold in metres for precision/recall/F1.")
     novel_views: int = Field(
         8, ge=0, le=10_000, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU."
@@ -137,10 +127,4 @@ class BagConfig(PluginConfig):
     )
     camera_frame_is_optical: bool = Field(
         True, description="False when topics.camera_frame is a body frame (x forward, z up), not optical."
-    )
-    sensor_noise: Literal["recorded", "resimulate"] = Field(
-        "recorded",
-        description="replay maps the recorded colour and depth, or (resimulate) draws them again from the "
-        "recorded ground truth with the config's scene noise, as the live simulator draws them; with "
-        "topics.labels null the segmenter also draws its labels again (fixed-trajectory comparisons).",
     )

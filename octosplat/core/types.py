@@ -6,14 +6,17 @@ construction so that malformed data is rejected at the boundary, not deep inside
 Conventions:
     * Camera axes are OpenCV's: x right, y down, z forward (optical axis).
     * ``T_world_cam`` [4, 4] float64 maps camera coordinates to world coordinates.
-    * Depth is metric z-depth along the optical axis, in metres; 0, negative, NaN or inf
-      marks a pixel without a measurement.
+    * Depth is metric z-depth along the optical axis, in metres. A pixel has a measurement when
+      its depth is finite and in [MIN_DEPTH_M, MAX_DEPTH_M] (:func:`valid_depth`); anything else
+      (0, negative, subnormal, NaN, inf, farther than any RGB-D sensor) is a pixel without one.
+      Bad pixels never make a frame invalid; every consumer picks pixels with :func:`valid_depth`.
     * Pixel ``(u, v)`` has its centre at continuous image coordinates ``(u + 0.5, v + 0.5)``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -34,6 +37,45 @@ NUM_CLASSES = len(SemanticClass)
 CLASS_NAMES = tuple(c.name.lower() for c in SemanticClass)
 
 ROTATION_TOLERANCE = 1e-4
+
+MIN_DEPTH_M = 1e-3
+"""Nearest depth (m) counted as a measurement; nearer (subnormal, zero) is a missing pixel."""
+MAX_DEPTH_M = 100.0
+"""Farthest depth (m) counted as a measurement; no RGB-D sensor reads beyond it."""
+MAX_TRANSLATION_M = 1e4
+"""Largest |translation| (m, per axis) of a pose; a farther one is corrupt, not a place to map."""
+MAX_IMAGE_SIDE_PX = 8192
+"""Largest image width or height (pixels) a camera may have."""
+FOCAL_RATIO_RANGE = (1e-3, 1e3)
+"""Accepted ``fx / width`` and ``fy / height``: fields of view of about 0.06 to 179.9 degrees."""
+
+
+def valid_depth(depth: np.ndarray, max_range: float | None = None) -> np.ndarray:
+    """[H, W] bool: which depth pixels are measurements (the one rule every map uses).
+
+    Args:
+        depth: [H, W] (or any shape) z-depth in metres.
+        max_range: when given, also drop pixels farther than this, metres.
+
+    Returns:
+        True where the depth is finite and in ``[MIN_DEPTH_M, min(MAX_DEPTH_M, max_range)]``.
+    """
+    d = np.asarray(depth)
+    upper = MAX_DEPTH_M if max_range is None else min(MAX_DEPTH_M, float(max_range))
+    with np.errstate(invalid="ignore"):
+        return (d >= MIN_DEPTH_M) & (d <= upper)  # NaN compares False on both sides
+
+
+def measured_depth(depth: np.ndarray, fill: float = float("nan")) -> np.ndarray:
+    """``depth`` as contiguous float32 with every pixel that is not a measurement set to ``fill``.
+
+    Returns the input itself (no copy) when it is float32, contiguous and fully valid.
+    """
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    ok = valid_depth(d)
+    if ok.all():
+        return d
+    return np.where(ok, d, np.float32(fill)).astype(np.float32, copy=False)
 
 
 @dataclass(frozen=True)
@@ -61,16 +103,22 @@ class CameraIntrinsics:
     def __post_init__(self) -> None:
         for name in ("width", "height"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0:
-                raise ValidationError(f"intrinsics.{name}", v, "a positive integer")
-        for name in ("fx", "fy"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValidationError(f"intrinsics.{name}", v, "a finite focal length > 0")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 < v <= MAX_IMAGE_SIDE_PX:
+                raise ValidationError(f"intrinsics.{name}", v, f"an integer in [1, {MAX_IMAGE_SIDE_PX}] px")
+            object.__setattr__(self, name, int(v))
+        lo, hi = FOCAL_RATIO_RANGE
+        for name, side in (("fx", self.width), ("fy", self.height)):
+            v = _real(f"intrinsics.{name}", getattr(self, name))
+            if not (math.isfinite(v) and lo * side <= v <= hi * side):
+                raise ValidationError(
+                    f"intrinsics.{name}", v, f"a focal length in [{lo * side:g}, {hi * side:g}] pixels"
+                )
+            object.__setattr__(self, name, v)
         for name, limit in (("cx", self.width), ("cy", self.height)):
-            v = getattr(self, name)
-            if not np.isfinite(v) or not (0.0 <= v <= limit):
-                raise ValidationError(f"intrinsics.{name}", v, f"a value in [0, {limit}]")
+            v = _real(f"intrinsics.{name}", getattr(self, name))
+            if not (math.isfinite(v) and 0.0 <= v <= limit):
+                raise ValidationError(f"intrinsics.{name}", v, f"a principal point in [0, {limit}] pixels")
+            object.__setattr__(self, name, v)
 
     @classmethod
     def from_fov(cls, width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
@@ -89,14 +137,30 @@ class CameraIntrinsics:
         return CameraIntrinsics(width, height, self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
 
 
-def check_rigid(T: np.ndarray, field_name: str) -> np.ndarray:
+def _real(field_name: str, value: object) -> float:
+    """``value`` as a float if it is a real number (Python or numpy, not bool), else raise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValidationError(field_name, value, "a real number")
+    return float(value)
+
+
+def check_rigid(T: np.ndarray, field_name: str, max_translation: float = MAX_TRANSLATION_M) -> np.ndarray:
     """Return ``T`` as [4, 4] float64 if it is a finite rigid transform, else raise.
 
+    Args:
+        T: [4, 4] candidate transform.
+        field_name: dotted name used in the error.
+        max_translation: largest accepted |translation| per axis, metres.
+
     Raises:
-        ValidationError: naming ``field_name`` when the shape is wrong, a value is not finite,
-            the last row is not ``[0, 0, 0, 1]`` or the rotation is not orthonormal with det +1.
+        ValidationError: naming ``field_name`` when ``T`` is not a numeric array, the shape is
+            wrong, a value is not finite, the translation exceeds ``max_translation``, the last
+            row is not ``[0, 0, 0, 1]`` or the rotation is not orthonormal with det +1.
     """
-    T = np.asarray(T)
+    try:
+        T = np.asarray(T)
+    except (TypeError, ValueError) as e:
+        raise ValidationError(field_name, type(T).__name__, f"a [4, 4] rigid transform ({e})") from None
     if T.shape != (4, 4):
         raise ValidationError(field_name, f"shape {T.shape}", "a [4, 4] rigid transform")
     if not np.issubdtype(T.dtype, np.floating):
@@ -104,10 +168,17 @@ def check_rigid(T: np.ndarray, field_name: str) -> np.ndarray:
     T = T.astype(np.float64)
     if not np.all(np.isfinite(T)):
         raise ValidationError(field_name, "non-finite entries", "finite values")
+    if np.abs(T[:3, 3]).max() > max_translation:
+        raise ValidationError(
+            field_name, f"translation {T[:3, 3].tolist()}", f"|translation| <= {max_translation:g} m per axis"
+        )
     if not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise ValidationError(field_name, f"last row {T[3].tolist()}", "[0, 0, 0, 1]")
     R = T[:3, :3]
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = float(np.abs(R.T @ R - np.eye(3)).max())
+    if not math.isfinite(err):
+        err = math.inf
     if err > ROTATION_TOLERANCE:
         raise ValidationError(field_name, f"rotation with |R^T R - I| = {err:.2e}", "an orthonormal rotation")
     det = float(np.linalg.det(R))
@@ -142,7 +213,8 @@ class Frame:
 
     Attributes:
         rgb: [H, W, 3] uint8 colour image.
-        depth: [H, W] float32 z-depth in metres; invalid pixels are 0, negative, NaN or inf.
+        depth: [H, W] float32 z-depth in metres; pixels outside :func:`valid_depth` (0, negative,
+            subnormal, NaN, inf, beyond MAX_DEPTH_M) have no measurement and are kept as given.
         intrinsics: the pinhole camera; its width and height must equal W and H.
         T_world_cam: [4, 4] float64 rigid transform, OpenCV camera axes to world.
         timestamp: seconds.
@@ -153,7 +225,9 @@ class Frame:
 
     Raises:
         FrameError: on construction, naming the field, when shapes disagree, a dtype is wrong,
-            labels are out of range, confidence is outside [0, 1] or the pose is not rigid.
+            labels are out of range, confidence is outside [0, 1], the pose is not rigid or lies
+            beyond MAX_TRANSLATION_M, or the timestamp or frame id is not a number. Bad depth
+            pixels are not errors.
     """
 
     rgb: np.ndarray
@@ -168,7 +242,7 @@ class Frame:
     extras: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        rgb = np.asarray(self.rgb)
+        rgb = _as_array(self.rgb, "frame.rgb")
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise FrameError("frame.rgb", f"shape {rgb.shape}", "[H, W, 3]")
         if rgb.dtype != np.uint8:
@@ -184,7 +258,7 @@ class Frame:
                 f"{self.intrinsics.width}x{self.intrinsics.height}",
                 f"the image size {W}x{H}",
             )
-        depth = np.asarray(self.depth)
+        depth = _as_array(self.depth, "frame.depth")
         if depth.shape != (H, W):
             raise FrameError("frame.depth", f"shape {depth.shape}", f"[{H}, {W}] like frame.rgb")
         if not np.issubdtype(depth.dtype, np.floating):
@@ -196,12 +270,20 @@ class Frame:
         except ValidationError as e:
             raise FrameError(e.field, e.value, e.expected) from None
         object.__setattr__(self, "T_world_cam", T)
-        if not np.isfinite(self.timestamp):
+        try:
+            timestamp = _real("frame.timestamp", self.timestamp)
+        except ValidationError:
+            timestamp = math.nan
+        if not math.isfinite(timestamp):
             raise FrameError("frame.timestamp", self.timestamp, "a finite number of seconds")
+        object.__setattr__(self, "timestamp", timestamp)
+        if isinstance(self.frame_id, bool) or not isinstance(self.frame_id, (int, np.integer)):
+            raise FrameError("frame.frame_id", self.frame_id, "an integer index")
+        object.__setattr__(self, "frame_id", int(self.frame_id))
         if self.labels is not None:
             object.__setattr__(self, "labels", _check_labels(self.labels, (H, W), "frame.labels"))
         if self.confidence is not None:
-            conf = np.asarray(self.confidence)
+            conf = _as_array(self.confidence, "frame.confidence")
             if conf.shape != (H, W):
                 raise FrameError("frame.confidence", f"shape {conf.shape}", f"[{H}, {W}]")
             if not np.issubdtype(conf.dtype, np.floating):
@@ -230,13 +312,8 @@ class Frame:
         return self.T_world_cam[:3, 3].copy()
 
     def valid_depth_mask(self, max_range: float | None = None) -> np.ndarray:
-        """[H, W] bool: finite depth > 0 and, when given, <= ``max_range`` metres."""
-        d = self.depth
-        with np.errstate(invalid="ignore"):
-            mask = np.isfinite(d) & (d > 0.0)
-            if max_range is not None:
-                mask &= d <= max_range
-        return mask
+        """[H, W] bool: :func:`valid_depth` of this frame (and, when given, <= ``max_range`` m)."""
+        return valid_depth(self.depth, max_range)
 
     def with_segmentation(self, labels: np.ndarray, confidence: np.ndarray) -> Frame:
         """A copy of this frame carrying ``labels`` [H, W] and ``confidence`` [H, W]."""
@@ -255,8 +332,16 @@ class Frame:
         return pts @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
 
 
+def _as_array(value: object, name: str) -> np.ndarray:
+    """``np.asarray(value)``, with a FrameError naming ``name`` for ragged or unconvertible input."""
+    try:
+        return np.asarray(value)
+    except (TypeError, ValueError) as e:
+        raise FrameError(name, type(value).__name__, f"an array ({e})") from None
+
+
 def _check_labels(labels: np.ndarray, shape: tuple[int, int], name: str) -> np.ndarray:
-    labels = np.asarray(labels)
+    labels = _as_array(labels, name)
     if labels.shape != shape:
         raise FrameError(name, f"shape {labels.shape}", f"[{shape[0]}, {shape[1]}]")
     if not np.issubdtype(labels.dtype, np.integer):

@@ -50,7 +50,7 @@ from scipy.ndimage import correlate1d
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import PluginConfig, RenderOutput
-from octosplat.core.types import NUM_CLASSES, Frame, SemanticClass
+from octosplat.core.types import NUM_CLASSES, Frame, SemanticClass, valid_depth
 
 MSE_FLOOR = 1e-10
 """Smallest MSE used in PSNR, so identical images give 100 dB instead of infinity."""
@@ -348,7 +348,7 @@ def view_metrics_arrays(
 
     with np.errstate(invalid="ignore"):
         rd = ref_depth.astype(np.float64)
-        depth_ok = fruit & np.isfinite(rd) & (rd > 0.0) & (rd <= cfg.max_depth)
+        depth_ok = fruit & valid_depth(rd, cfg.max_depth)
     n_depth = int(np.count_nonzero(depth_ok))
     depth_l1 = float(np.abs(depth[depth_ok] - rd[depth_ok]).mean()) if n_depth else None
 

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from octosplat.core.errors import ValidationError
-from octosplat.io.atomic import atomic_open, to_jsonable, write_json
+from octosplat.io.atomic import atomic_open, remove_stale_temp_files, to_jsonable, write_json
 
 log = logging.getLogger(__name__)
 
@@ -301,9 +301,16 @@ class CheckpointDir:
     therefore leaves at least one complete checkpoint. :meth:`latest` trusts ``latest.json``
     when it names a readable file and otherwise falls back to the newest readable checkpoint.
 
+    Opening the folder (a run that starts or resumes) deletes the temporary files a killed writer
+    left there (``.ckpt-<step>.ckpt.<hex>.tmp``, ``.latest.json.<hex>.tmp``): the folder belongs
+    to one run, so no other writer can be filling them.
+
     Args:
         folder: the checkpoint folder (created if missing), e.g. ``<run>/checkpoints``.
         keep: how many complete checkpoints to keep (>= 1).
+
+    Attributes:
+        stale_removed: how many stale temporary files opening the folder deleted.
     """
 
     POINTER = "latest.json"
@@ -315,6 +322,9 @@ class CheckpointDir:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.keep = keep
+        self.stale_removed = remove_stale_temp_files(self.folder)
+        if self.stale_removed:
+            log.info("removed %d stale temporary file(s) from %s", self.stale_removed, self.folder)
 
     def path_for(self, step: int) -> Path:
         """File name of the checkpoint at ``step``."""

@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 from octosplat.core.errors import ValidationError
-from octosplat.core.types import CameraIntrinsics
+from octosplat.core.types import CameraIntrinsics, measured_depth
 
 
 def check_depth(depth: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
-    """``depth`` as contiguous [H, W] float32 matching ``intrinsics``."""
+    """``depth`` as contiguous [H, W] float32 matching ``intrinsics``, NaN where not :func:`valid_depth`."""
     if not isinstance(intrinsics, CameraIntrinsics):
         raise ValidationError("intrinsics", type(intrinsics).__name__, "CameraIntrinsics")
     d = np.asarray(depth)
@@ -27,7 +27,7 @@ def check_depth(depth: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
             f"{intrinsics.width}x{intrinsics.height}",
             f"the depth size {d.shape[1]}x{d.shape[0]}",
         )
-    return np.ascontiguousarray(d, dtype=np.float32)
+    return measured_depth(d)
 
 
 def check_semantics(

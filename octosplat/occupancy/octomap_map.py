@@ -50,7 +50,7 @@ class OctoMapConfig(PluginConfig):
     """Config of :class:`OctoMapOccupancy`; sensor-model defaults are OctoMap's own."""
 
     type: Literal["octomap"] = "octomap"
-    resolution: float = Field(0.05, gt=0, description="Leaf size in metres.")
+    resolution: float = Field(0.05, ge=1e-3, le=10.0, description="Leaf size in metres.")
     max_range: float = Field(
         1.0, gt=0, description="insertPointCloud max range in metres (-1 in OctoMap: none)."
     )

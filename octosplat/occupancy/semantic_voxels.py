@@ -41,7 +41,7 @@ from octosplat.core.interfaces import (
     PluginConfig,
     RayRuns,
 )
-from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame, check_rigid
+from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame, check_rigid, measured_depth
 from octosplat.occupancy.blocks import KEY_LIMIT, BlockGrid
 from octosplat.occupancy.collision import check_points, segments_touch, spheres_touch
 from octosplat.occupancy.frontiers import cluster_centroids
@@ -60,13 +60,14 @@ class SemanticVoxelConfig(PluginConfig):
     type: Literal["semantic_voxels"] = "semantic_voxels"
     resolution: float = Field(
         0.05,
-        gt=0,
+        ge=1e-3,
         le=10.0,
         description="Voxel edge in metres (the paper: 0.05 hybrid, 0.01 OctoMap baseline).",
     )
     max_range: float = Field(
         1.0,
         gt=0,
+        le=100.0,
         description="Points farther than this (m, from the camera centre) only carve free space up to it.",
     )
     psi: float = Field(1.0, description="Log-odds added to the observed class on a hit.")
@@ -87,7 +88,10 @@ class SemanticVoxelConfig(PluginConfig):
         description="grow: the map extends to new observations; clip: points outside the bounds are dropped.",
     )
     max_extent: float = Field(
-        50.0, gt=0, description="Largest size (m) the map grows to per axis; beyond it points are clipped."
+        50.0,
+        gt=0,
+        le=1000.0,
+        description="Largest size (m) the map grows to per axis; beyond it points are clipped.",
     )
     shared_ray_start: float = Field(
         0.5,
@@ -173,7 +177,7 @@ class SemanticVoxelMap(OccupancyMap):
         A :class:`Frame` validated its arrays and pose on construction, so they are not checked again.
         """
         t0 = time.perf_counter()
-        depth = np.ascontiguousarray(frame.depth, dtype=np.float32)
+        depth = measured_depth(frame.depth)  # the kernels take only finite depth > 0 as a hit
         labels = None if frame.labels is None else np.ascontiguousarray(frame.labels, dtype=np.int64)
         conf = None if frame.confidence is None else np.ascontiguousarray(frame.confidence, dtype=np.float32)
         return self._integrate_image(depth, frame.intrinsics, frame.T_world_cam, labels, conf, t0)

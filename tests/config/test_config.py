@@ -90,7 +90,8 @@ def test_unknown_type_lists_the_installed_ones(tmp_path):
 def test_wrong_type_and_negative_resolution(tmp_path):
     p = _write(tmp_path, "c.yaml", "occupancy:\n  resolution: -0.05\ncamera:\n  width: wide\n")
     msgs = _errors(p)
-    assert any(m.startswith(f"{p}:2:15: occupancy.resolution: Input should be greater than 0") for m in msgs)
+    expected = f"{p}:2:15: occupancy.resolution: Input should be greater than or equal to 0.001"
+    assert any(m.startswith(expected) for m in msgs)
     assert any(m.startswith(f"{p}:4:10: camera.width: Input should be a valid integer") for m in msgs)
 
 

@@ -133,13 +133,14 @@ def test_bad_pixels_are_ignored_and_counted():
     depth = f.depth.copy()
     depth[0, :4] = [np.nan, np.inf, 0.0, -1.0]
     depth[1, 0] = -np.inf
-    depth[2, 0] = 1e30  # valid, far beyond range and beyond any voxel key: carves free space to max_range
+    depth[2, 0] = 50.0  # valid, beyond max_range: carves free space to max_range
+    depth[3, :2] = [1e30, 1e-45]  # beyond MAX_DEPTH_M / subnormal: no measurement
     stats = m.integrate(
         Frame(f.rgb, depth, f.intrinsics, f.T_world_cam, labels=f.labels, confidence=f.confidence)
     )
-    assert stats.rejected_depth == 5
+    assert stats.rejected_depth == 7
     assert stats.out_of_range == 1
-    assert stats.points == depth.size - 5
+    assert stats.points == depth.size - 7
     n = m.grid.used
     assert np.all(np.isfinite(m.grid.logodds[:n]))
 
@@ -204,10 +205,14 @@ def test_growth_is_limited_by_max_extent():
     assert stats.clipped == stats.points
     lo, hi = m._extent
     assert np.all(hi - lo <= int(2.0 / RES))
-    # a camera far outside anything representable is clipped, never an index error
-    very_far = look_at([1e9, 0.0, 0.0], [1e9 + 1.0, 0.0, 0.0])
-    stats = m.integrate(depth_frame(np.full((24, 32), 0.6, np.float32), very_far))
+    # a camera beyond the voxel keys a map can represent (1 mm voxels: about 1 km) is clipped,
+    # never an index error; one beyond MAX_TRANSLATION_M is not a frame at all
+    fine = SemanticVoxelMap(SemanticVoxelConfig(resolution=0.001))
+    very_far = look_at([5e3, 0.0, 0.0], [5e3 + 1.0, 0.0, 0.0])
+    stats = fine.integrate(depth_frame(np.full((24, 32), 0.6, np.float32), very_far))
     assert stats.clipped == 24 * 32
+    with pytest.raises(ValidationError, match="translation"):
+        depth_frame(np.full((24, 32), 0.6, np.float32), look_at([1e9, 0.0, 0.0], [1e9 + 1.0, 0.0, 0.0]))
 
 
 def test_checkpoint_round_trip_is_numpy_only():
