@@ -8,8 +8,9 @@ from its first base waypoint; ``--scans`` frames chosen by the planner itself (s
 empty map, so the first ones are bootstrap views) are rendered, segmented with the simulator's
 ground truth and integrated into the 0.05 m ``semantic_voxels`` map; fruit targets come from
 the ground-truth fruit surface points standing in for converged fruit Gaussians. Then
-``plan_step`` (sampling, reachability, collision filter, UVC / OSAMCEP gains, graph search) runs
-``--repeats`` times on that map, with the ``sum`` and the ``union`` utility. Medians are printed
+``plan_step`` (sampling, reachability, collision filter, UVC / OSAMCEP gains, then the planner)
+runs ``--repeats`` times on that map: the graph planner with the ``sum`` and the ``union``
+utility, then the greedy next-best-view planner. Medians are printed
 with their ratio to the targets of the planning brief (<= 10 s build, <= 0.5 s load,
 <= 0.5 s per planning step); a ratio below 1 meets the target.
 """
@@ -125,15 +126,19 @@ def bench_step(table: ReachabilityTable, repeats: int, scans: int) -> None:
     counts = occupancy.counts() if hasattr(occupancy, "counts") else {}
     print(f"Planning step: greenhouse row 1, waypoint 0, {scanned} scans integrated, map {counts}")
     print(f"  {len(targets)} fruit targets from the ground-truth fruit points")
-    for utility in ("sum", "union"):
-        planner = _build(registry, "planner", "graph", utility=utility)
+    for label, name, options in (
+        ("utility sum  ", "graph", {"utility": "sum"}),
+        ("utility union", "graph", {"utility": "union"}),
+        ("greedy       ", "greedy", {}),
+    ):
+        planner = _build(registry, "planner", name, **options)
         runs = []
         for _ in range(repeats):
             runs.append(plan_step(occupancy, table, planner, gains, current, T_base, config, targets, K))
         total = _median([r.timings["total"] for r in runs])
         names = list(STAGES) + ["gains.exploration", "gains.exploitation"]
         stages = "  ".join(f"{s} {_median([r.timings.get(s, 0.0) for r in runs]) * 1e3:.0f}" for s in names)
-        print(_against(f"  utility {utility:5s}: ", total, STEP_TARGET_S))
+        print(_against(f"  {label}: ", total, STEP_TARGET_S))
         print(f"    stages (ms, medians): {stages}")
         print(f"    counts (last run): {runs[-1].counts}")
 

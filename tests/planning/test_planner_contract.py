@@ -9,6 +9,10 @@ motions to them from the current configuration, are free. The third-party ``surv
 from __future__ import annotations
 
 import logging
+import re
+import sys
+import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +25,7 @@ from octosplat.planning.context import PlanningStep
 from octosplat.planning.filtering import CollisionChecker
 from octosplat.planning.sampling import SamplerConfig
 from octosplat.planning.selection import plan_step
+from octosplat.plugins import PluginInfo, Registry, get_registry
 
 T_BASE = np.eye(4)
 CURRENT = np.array([0.0, -0.4, 1.9, 0.0, 1.2, 0.0])  # raised, camera above the patch
@@ -121,3 +126,31 @@ def test_without_path_checks_edge_ok_checks_the_goal_only(registry, small_table,
     assert step.context.edge_ok(A, B) is True
     inside = step.checker.configs_collide(np.stack([A, B]))
     assert not inside.any()
+
+
+def _doc_block(first_line: str) -> str:
+    text = (Path(__file__).parents[2] / "docs" / "writing-plugins.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", text, re.S) if b.startswith(first_line)]
+    assert len(blocks) == 1, first_line
+    return blocks[0]
+
+
+def test_the_documented_planner_plans_through_the_real_step(small_table, world, monkeypatch):
+    """The planner and hook module of docs/writing-plugins.md, as written, in a fresh registry."""
+    package, planner_module, hooks = (types.ModuleType(n) for n in ("my_octosplat_nbv", "planner", "plugin"))
+    package.__path__ = []
+    planner_module.__name__ = "my_octosplat_nbv.planner"
+    monkeypatch.setitem(sys.modules, "my_octosplat_nbv", package)
+    monkeypatch.setitem(sys.modules, "my_octosplat_nbv.planner", planner_module)
+    exec(_doc_block("# my_octosplat_nbv/planner.py"), planner_module.__dict__)
+    exec(_doc_block("# my_octosplat_nbv/plugin.py"), hooks.__dict__)
+    reg = Registry()
+    assert reg.add_plugin(hooks, PluginInfo("nbv", "my-octosplat-nbv", "0.1.0", "my_octosplat_nbv.plugin"))
+    cls = reg.get("planner", "gain_per_metre")
+    occupancy = _map(get_registry(), obstacle=True)
+    current = _current(small_table)
+    result = plan_step(occupancy, small_table, cls(cls.Config()), world[3], current, T_BASE, SamplerConfig())
+    assert len(result.viewpoints) == 1 and result.counts["cut"] == 0
+    travel = [max(np.linalg.norm(vp.position - current.position), 0.1) for vp in result.candidates]
+    value = np.array([vp.gain for vp in result.candidates]) / travel
+    assert result.viewpoints[0] is result.candidates[int(np.argmax(value))]
