@@ -90,6 +90,10 @@ def _num(v: float) -> str:
     return f"{v:.3g}"
 
 
+def _row_label(r: Mapping) -> str:
+    return f"{r.get('name', '?')}" + (f", n={r['n']}" if r.get("n") is not None else "")
+
+
 def _forest_panel(ax: Axes, rows: Sequence[Mapping], metric: str, xlabel: str) -> None:
     """One metric's rows on ``ax`` (top to bottom), with mean [interval] written on the right."""
     ax.axvline(0.0, color="#444444", lw=1.0, zorder=1)
@@ -120,7 +124,7 @@ def _forest_panel(ax: Axes, rows: Sequence[Mapping], metric: str, xlabel: str) -
         text = "-" if mean is None else _num(float(mean))
         text += f"  [{_num(lo)}, {_num(hi)}]" if has_ci else "  (no interval)"
         right.append(text)
-    labels = [f"{r.get('name', '?')}" + (f", n={r['n']}" if r.get("n") is not None else "") for r in rows]
+    labels = [_row_label(r) for r in rows]
     ax.set_yticks(ys, labels)
     ax.set_ylim(-0.6, len(rows) - 0.4)
     ax.margins(x=0.08)
@@ -128,7 +132,7 @@ def _forest_panel(ax: Axes, rows: Sequence[Mapping], metric: str, xlabel: str) -
     twin.set_ylim(ax.get_ylim())
     twin.set_yticks(ys, right, fontsize=9)
     twin.tick_params(length=0)
-    ax.set_xlabel(xlabel or f"difference a \u2212 b in {metric}")
+    ax.set_xlabel(xlabel or (metric if "a/b" in metric else f"difference a \u2212 b in {metric}"))
     ax.grid(True, axis="x", color="#e4e4e4")
     ax.set_axisbelow(True)
 
@@ -152,7 +156,9 @@ def forest_figure(rows: Sequence[Mapping], title: str = "paired differences", xl
     for r in rows:
         groups.setdefault(str(r.get("metric") or "value"), []).append(r)
     sizes = [len(g) for g in groups.values()] or [1]
-    fig = new_figure(9.0, 1.2 + sum(0.5 * n + 0.75 for n in sizes))
+    # room for the row labels (left) and the numbers (right, about 30 characters) beside the plot
+    label_in = 0.075 * max([len(_row_label(r)) for r in rows] or [10])
+    fig = new_figure(max(8.0, 6.8 + label_in), 1.2 + sum(0.5 * n + 0.75 for n in sizes))
     fig.suptitle(title, fontsize=11)
     axes = fig.subplots(len(sizes), 1, squeeze=False, height_ratios=[n + 1.2 for n in sizes])[:, 0]
     for ax, (metric, group) in zip(axes, groups.items()):

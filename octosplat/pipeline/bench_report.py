@@ -165,6 +165,8 @@ def paired_figure(paired: list[dict], path: Path) -> Path:
 
 
 _OPS = {">=": "\u2265", ">": ">", "<=": "\u2264", "<": "<", "==": "="}
+_ON = {"mean": "mean", "lower": "lower bound", "upper": "upper bound"}
+"""What a target is judged on (``target["on"]``, optional): the mean or an end of the interval."""
 
 
 def _num(v: Any) -> str:
@@ -191,6 +193,8 @@ def paired_section(paired: list[dict]) -> str:
         ci = p.get("ci95")
         t = p.get("target")
         target = "-" if not t else f"{_OPS.get(t.get('op'), t.get('op'))} {_num(t.get('value'))}"
+        if t and t.get("on") in _ON:
+            target += f" ({_ON[t['on']]})"
         rows.append(
             [
                 _cell(p.get("name")),

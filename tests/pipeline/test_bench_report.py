@@ -33,7 +33,7 @@ def _paired() -> list[dict]:
     d = paired_difference(a, b)
     return [
         {"name": "seg/none - none/none", "metric": "f1", "a": "sgs_ours@seg/none", "b": "sgs_ours@none/none",
-         **d, "target": {"op": ">=", "value": -0.03}, "met": True},
+         **d, "target": {"op": ">=", "value": -0.03, "on": "lower"}, "met": True},
         {"name": "hybrid - octomap_0.01m", "metric": "seconds_per_viewpoint", "a": "hybrid@seg/depth",
          "b": "octomap_0.01m@seg/depth", "n": 1, "mean": -6.5, "ci95": None, "method": "t",
          "per_scene": {"row2_rep1": -6.5}, "target": None, "met": None},
@@ -62,9 +62,9 @@ def test_report_renders_provenance_and_paired_differences(tmp_path: Path) -> Non
     half = 4.302652729911275 * np.std([-0.01, -0.03, -0.02], ddof=1) / np.sqrt(3)
     lo, hi = -0.02 - half, -0.02 + half
     assert "| name | metric | n | mean | 95% interval | method | target | met |" in lines
-    assert (
-        f"| seg/none - none/none | f1 | 3 | -0.02 | [{lo:.3g}, {hi:.3g}] | t | \u2265 -0.03 | met |" in lines
-    )
+    interval = f"[{lo:.3g}, {hi:.3g}]"
+    row = f"| seg/none - none/none | f1 | 3 | -0.02 | {interval} | t | \u2265 -0.03 (lower bound) | met |"
+    assert row in lines
     assert "| hybrid - octomap_0.01m | seconds_per_viewpoint | 1 | -6.5 | - | t | - | - |" in lines
     assert "![paired differences](figures/paired.png)" in lines
     assert lines.index("## Paired differences") < lines.index("## Targets")
