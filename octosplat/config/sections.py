@@ -83,9 +83,19 @@ class MissionConfig(PluginConfig):
 
 
 class EvalConfig(PluginConfig):
-    """Evaluation against the scene's ground truth at the end of a run (simulation only)."""
+    """Evaluation against the scene's ground truth at the end of a run (simulation only).
 
-    enabled: bool = Field(True, description="Evaluate when the scene has ground truth.")
+    Whether the scene has ground truth is decided once, when the run is built: a scene has it
+    when it is a :class:`~octosplat.core.interfaces.GroundTruthScene` (the simulated scenes; not
+    the ``live`` scene).
+    """
+
+    enabled: Literal["auto"] | bool = Field(
+        "auto",
+        description="Evaluate against the scene's ground truth: auto where the scene has it (a live "
+        "scene skips it), true to require it (building a run on a scene without it is an error), "
+        "false never.",
+    )
     threshold: float = Field(0.01, gt=0, description="Distance threshold in metres for precision/recall/F1.")
     novel_views: int = Field(
         8, ge=0, le=10_000, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU."

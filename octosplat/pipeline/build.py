@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import (
     BuildContext,
     Executor,
     GainMetric,
+    GroundTruthScene,
     OccupancyMap,
     Planner,
     Scene,
@@ -51,6 +54,9 @@ class Components:
         table: the arm's reachable camera poses
             (:class:`octosplat.robot.reachability.ReachabilityTable`), built lazily.
         context: the build context shared by all parts.
+        truth_scene: the scene, as the :class:`GroundTruthScene` the run is evaluated against,
+            or None when the run is not (``eval.enabled`` false, or ``auto`` on a scene without
+            ground truth); decided once, by :func:`build_components`.
     """
 
     scene: Scene
@@ -64,6 +70,7 @@ class Components:
     transport: Transport
     arm: Any
     context: BuildContext
+    truth_scene: GroundTruthScene | None = None
     _table: Any = None
 
     @property
@@ -91,6 +98,38 @@ class Components:
         return parts
 
 
+def evaluation_scene(
+    enabled: bool | str, scene: Scene, scene_type: str | None = None
+) -> GroundTruthScene | None:
+    """The scene to evaluate against, from ``eval.enabled`` and the scene's declared capability.
+
+    Args:
+        enabled: ``eval.enabled``: ``"auto"``, True or False.
+        scene: the run's scene.
+        scene_type: the scene's registry name, for the error message (default: its ``name``).
+
+    Returns:
+        ``scene`` when it is a :class:`GroundTruthScene` and ``enabled`` is not False, else None.
+
+    Raises:
+        ValidationError: naming ``eval.enabled`` and the scene type when ``enabled`` is True and
+            the scene has no ground truth.
+    """
+    if enabled is False:
+        return None
+    if isinstance(scene, GroundTruthScene):
+        return scene
+    if enabled is True:
+        kind = scene_type or getattr(scene, "name", None) or type(scene).__name__
+        raise ValidationError(
+            "eval.enabled",
+            True,
+            f"auto or false for scene type {kind!r} ({type(scene).__name__}), which has no ground "
+            "truth to evaluate against (it is not a GroundTruthScene)",
+        )
+    return None
+
+
 def build_components(
     config: Any,
     out_dir: Path | None = None,
@@ -99,11 +138,19 @@ def build_components(
 ) -> Components:
     """Instantiate every part of a run.
 
+    The transport is built first, then the scene (which may observe through it), then the arm;
+    each is put on the :class:`BuildContext` the later parts receive. Whether the run is
+    evaluated against ground truth is decided right after the scene is built
+    (:func:`evaluation_scene`). When a part fails to build, the transport is closed again.
+
     Args:
         config: a validated pipeline config (:func:`octosplat.config.load_config`).
         out_dir: the run folder.
         registry: the plugin registry (default: the installed plugins).
         need_planning: build the arm model (False for offline replay).
+
+    Raises:
+        ValidationError: naming ``eval.enabled`` when it is true and the scene has no ground truth.
     """
     registry = registry or get_registry()
     intrinsics = config.camera.intrinsics()
@@ -115,19 +162,29 @@ def build_components(
         out_dir=out_dir,
         registry=registry,
     )
-    scene = registry.build("scene", config.scene, context)
-    context.shared["scene"] = scene
     transport = registry.build("transport", config.transport, context)
-    context.shared["transport"] = transport
-    arm = None
+    context.transport = transport
+    try:
+        return _build_rest(config, registry, context, need_planning)
+    except BaseException:
+        with contextlib.suppress(Exception):  # the build error is the one to report
+            transport.close()
+        raise
+
+
+def _build_rest(config: Any, registry: Registry, context: BuildContext, need_planning: bool) -> Components:
+    scene = registry.build("scene", config.scene, context)
+    context.scene = scene
+    truth_scene = evaluation_scene(config.eval.enabled, scene, config.scene.type)
+    if truth_scene is None and config.eval.enabled == "auto":
+        log.info("scene %r has no ground truth: the run is not evaluated against it", config.scene.type)
     if need_planning:
         from octosplat.robot.model import ArmModel
 
-        arm = ArmModel(config.robot)
-        context.shared["arm"] = arm
-    comps = Components(
+        context.arm = ArmModel(config.robot)
+    return Components(
         scene=scene,
-        intrinsics=intrinsics,
+        intrinsics=context.intrinsics,
         segmenter=registry.build("segmenter", config.segmenter, context),
         occupancy=registry.build("occupancy", config.occupancy, context),
         backbone=registry.build("backbone", config.backbone, context)
@@ -139,8 +196,8 @@ def build_components(
         },
         planner=registry.build("planner", config.planner, context),
         executor=registry.build("executor", config.robot.executor, context),
-        transport=transport,
-        arm=arm,
+        transport=context.transport,
+        arm=context.arm,
         context=context,
+        truth_scene=truth_scene,
     )
-    return comps

@@ -1,7 +1,10 @@
 """End-of-run evaluation against the scene's ground truth: reconstruction, novel views, phenotyping.
 
-Scenes without ground truth (a live robot) skip the reconstruction and phenotyping accuracy
-metrics but still report the fruit clusters found.
+The scene evaluated against is ``Components.truth_scene``, decided once when the run was built
+(``eval.enabled`` and the scene's :class:`~octosplat.core.interfaces.GroundTruthScene`
+capability). Without one (a live robot, or ``eval.enabled: false``) the reconstruction,
+phenotyping-accuracy and novel-view metrics are None, and the fruit clusters found are still
+reported.
 """
 
 from __future__ import annotations
@@ -52,7 +55,8 @@ def fruit_points(c: Components, fruit_probability: float) -> np.ndarray:
 
 
 def evaluate(config: Any, c: Components) -> Evaluation:
-    """Evaluate the maps of a finished run (``config.eval`` says what and how)."""
+    """Evaluate the maps of a finished run (``config.eval`` says how, ``c.truth_scene`` against
+    what)."""
     from octosplat.eval.geometry import reconstruction_metrics
     from octosplat.eval.phenotyping import phenotype, phenotyping_accuracy
 
@@ -60,8 +64,8 @@ def evaluate(config: Any, c: Components) -> Evaluation:
     ev = Evaluation()
     ev.fruit_points = fruit_points(c, cfg.fruit_probability)
     m = ev.metrics
-    truth = c.scene.ground_truth() if hasattr(c.scene, "ground_truth") else None
-    if truth is not None and cfg.enabled:
+    truth = c.truth_scene.ground_truth() if c.truth_scene is not None else None
+    if truth is not None:
         rec = reconstruction_metrics(ev.fruit_points, np.asarray(truth.points), cfg.threshold)
         d = rec.as_dict()
         m.update(
@@ -71,7 +75,7 @@ def evaluate(config: Any, c: Components) -> Evaluation:
     else:
         m.update({"chamfer_m": None, "precision": None, "recall": None, "f1": None})
     ev.phenotyping = phenotype(ev.fruit_points, cfg.phenotyping)
-    if truth is not None and cfg.enabled:
+    if truth is not None:
         acc = phenotyping_accuracy(ev.phenotyping, list(np.asarray(truth.volumes)))
         m.update({"count_accuracy": acc["count_accuracy"], "volume_accuracy": acc["volume_accuracy"]})
         m["gt_fruit_count"] = int(truth.count)
@@ -86,17 +90,14 @@ def evaluate(config: Any, c: Components) -> Evaluation:
 def _novel_views(config: Any, c: Components, ev: Evaluation) -> dict[str, Any]:
     out: dict[str, Any] = {"psnr": None, "ssim": None, "depth_l1_m": None, "miou": None}
     n = config.eval.novel_views
-    if not (
-        config.eval.enabled and n > 0 and c.backbone is not None and hasattr(c.scene, "novel_view_poses")
-    ):
+    scene = c.truth_scene
+    if scene is None or n == 0 or c.backbone is None:
         return out
     from octosplat.eval.views import aggregate_view_metrics, view_metrics
 
-    poses = c.scene.novel_view_poses(n, seed=config.mission.seed)
-    observe = getattr(c.scene, "observe_exact", c.scene.observe)
     scored = []
-    for i, T in enumerate(poses):
-        reference = observe(c.intrinsics, T)
+    for i, T in enumerate(scene.novel_view_poses(n, seed=config.mission.seed)):
+        reference = scene.observe_exact(c.intrinsics, T)
         render = c.backbone.render(c.intrinsics, T)
         vm = view_metrics(render, reference, config.eval.views)
         scored.append(vm)

@@ -73,8 +73,8 @@ class _FrameReader:
 class TransportExecutor(Executor):
     """Moves the real arm: joint goal out through the transport, next matching frame back in.
 
-    The transport comes from ``context.shared["transport"]`` (the pipeline puts the one it
-    built there) or the ``transport`` argument.
+    The transport comes from the ``transport`` argument or ``context.transport`` (the one the
+    pipeline built).
     """
 
     name: ClassVar[str] = "transport"
@@ -105,9 +105,11 @@ class TransportExecutor(Executor):
         self, config: PluginConfig, context: BuildContext | None = None, transport: Transport | None = None
     ) -> None:
         super().__init__(config, context)
-        self.transport = transport or self.context.shared.get("transport")
+        self.transport = transport if transport is not None else self.context.transport
         if self.transport is None:
-            raise PluginError("the 'transport' executor needs a transport (context.shared['transport'])")
+            raise PluginError(
+                "the 'transport' executor needs a transport (transport argument or BuildContext.transport)"
+            )
         self._reader: _FrameReader | None = None
         self.failures = 0
 

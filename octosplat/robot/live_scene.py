@@ -1,6 +1,8 @@
 """The ``live`` scene: the real robot's world, known only through its camera.
 
-It has no ground truth; it supplies the mobile base's waypoints from the config (the robot's
+It has no ground truth (it is a plain :class:`~octosplat.core.interfaces.Scene`, not a
+``GroundTruthScene``, so ``eval.enabled: auto`` skips the accuracy metrics and ``true`` is refused
+when the run is built); it supplies the mobile base's waypoints from the config (the robot's
 navigation drives between them) and observes by taking the next frame from the transport.
 """
 
@@ -13,14 +15,15 @@ from pydantic import Field, field_validator
 
 from octosplat.core.errors import PluginError
 from octosplat.core.geometry import planar_pose
-from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
+from octosplat.core.interfaces import BuildContext, PluginConfig, Scene, Transport
 from octosplat.core.types import CameraIntrinsics, Frame
 
 Waypoint = tuple[float, float, float, float]
 
 
 class LiveScene(Scene):
-    """A live robot: base waypoints from the config, frames from the transport."""
+    """A live robot: base waypoints from the config, frames from the transport (the ``transport``
+    argument or ``context.transport``, which the pipeline builds before the scene)."""
 
     name: ClassVar[str] = "live"
 
@@ -46,8 +49,14 @@ class LiveScene(Scene):
                     raise ValueError(f"waypoint {i} has a non-finite value: {w}")
             return v
 
-    def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
+    def __init__(
+        self,
+        config: Config | None = None,
+        context: BuildContext | None = None,
+        transport: Transport | None = None,
+    ) -> None:
         super().__init__(config or self.Config(), context)
+        self.transport = transport if transport is not None else self.context.transport
 
     def base_waypoints(self) -> list[np.ndarray]:
         """[4, 4] base poses, yaw about world +z."""
@@ -59,7 +68,7 @@ class LiveScene(Scene):
         Raises:
             PluginError: without a transport that offers ``next_frame`` or when none arrives in time.
         """
-        transport = self.context.shared.get("transport")
+        transport = self.transport
         if transport is None or not hasattr(transport, "next_frame"):
             raise PluginError("the live scene observes through a transport with next_frame (zenoh or ros2)")
         frame = transport.next_frame(self.config.frame_timeout)

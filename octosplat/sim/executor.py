@@ -3,6 +3,7 @@ viewpoint is rendering the scene's camera there (with the scene's pose error and
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from typing import ClassVar, Literal
 
@@ -10,8 +11,8 @@ from pydantic import Field
 
 from octosplat.core.errors import PluginError, ValidationError
 from octosplat.core.interfaces import BuildContext, Executor, PluginConfig, Scene
+from octosplat.core.label_noise import instance_uniforms
 from octosplat.core.types import CameraIntrinsics, Frame, Viewpoint
-from octosplat.sim.noise import instance_uniforms
 
 log = logging.getLogger(__name__)
 
@@ -19,8 +20,10 @@ log = logging.getLogger(__name__)
 class SimExecutor(Executor):
     """Observes the scene at each viewpoint's ``T_world_cam``.
 
-    The scene comes from ``context.shared["scene"]`` (or :attr:`scene`), the camera from
-    ``context.intrinsics`` (or the config's size with the default field of view).
+    The scene comes from the ``scene`` argument or ``context.scene`` (the pipeline's), the camera
+    from ``context.intrinsics`` (or the config's size with the default field of view). The
+    returned frame is the scene's frame with ``extras["viewpoint_kind"]`` added (a new frame;
+    the scene's is not changed).
     """
 
     name: ClassVar[str] = "sim"
@@ -36,9 +39,11 @@ class SimExecutor(Executor):
         )
         seed: int = Field(0, ge=0, description="Seed of the motion failures.")
 
-    def __init__(self, config: Config, context: BuildContext | None = None) -> None:
+    def __init__(
+        self, config: Config, context: BuildContext | None = None, scene: Scene | None = None
+    ) -> None:
         super().__init__(config, context)
-        self.scene: Scene | None = self.context.shared.get("scene")
+        self.scene: Scene | None = scene if scene is not None else self.context.scene
         self.intrinsics: CameraIntrinsics | None = self.context.intrinsics
         self.attempts = 0
         self.failures = 0
@@ -59,7 +64,7 @@ class SimExecutor(Executor):
             ValidationError: naming ``viewpoint.T_world_cam`` when the pose is malformed.
         """
         if self.scene is None:
-            raise PluginError("the sim executor needs a scene: put it in context.shared['scene']")
+            raise PluginError("the sim executor needs a scene (the scene argument or BuildContext.scene)")
         if not isinstance(viewpoint, Viewpoint):
             raise ValidationError("viewpoint", type(viewpoint).__name__, "a Viewpoint")
         attempt = self.attempts
@@ -79,5 +84,4 @@ class SimExecutor(Executor):
             if e.field == "T_world_cam":
                 raise ValidationError("viewpoint.T_world_cam", e.value, e.expected) from None
             raise
-        frame.extras["viewpoint_kind"] = viewpoint.kind
-        return frame
+        return dataclasses.replace(frame, extras={**frame.extras, "viewpoint_kind": viewpoint.kind})

@@ -184,7 +184,7 @@ def run_preview(args: argparse.Namespace) -> int:
             cls = registry.get("segmenter", args.segmenter)
             seg_cfg = cls.Config()
         if seg_cfg is not None and args.segmenter != "none":
-            context = BuildContext(intrinsics=intrinsics, shared={"scene": scene}, registry=registry)
+            context = BuildContext(intrinsics=intrinsics, scene=scene, registry=registry)
             segmenter = registry.build("segmenter", seg_cfg, context)
         files = preview(scene, intrinsics, args.out, args.poses, segmenter)
     except (OctoSplatError, PydanticError, ValueError, OSError) as e:

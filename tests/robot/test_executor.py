@@ -74,7 +74,7 @@ def test_registered_as_transport_executor():
 
 def test_returns_the_first_frame_taken_at_the_goal(arm):
     with MovingArmTransport(arm) as transport:
-        ex = TransportExecutor(TransportExecutor.Config(), BuildContext(shared={"transport": transport}))
+        ex = TransportExecutor(TransportExecutor.Config(), BuildContext(transport=transport))
         goal = np.array([0.4, 0.3, 1.2, 0.1, -0.5, 0.2])
         vp = _viewpoint(arm, goal)
         frame = ex.execute(vp)
@@ -127,7 +127,7 @@ def test_with_the_in_process_transport(arm):
 
         transport.on_goal = arrive
         ex = registry.get("executor", "transport")(
-            TransportExecutor.Config(timeout_s=5.0), BuildContext(shared={"transport": transport})
+            TransportExecutor.Config(timeout_s=5.0), BuildContext(transport=transport)
         )
         for goal in (np.array([0.3, 0.2, 1.4, 0.0, -0.6, 0.1]), np.zeros(6)):
             vp = _viewpoint(arm, goal)

@@ -15,7 +15,7 @@ def test_waypoints_and_frames_from_the_transport():
     t = InProcessTransport()
     t.next_frame = lambda timeout: next(iter(t.frames()))
     scene = LiveScene(
-        LiveScene.Config(waypoints=[(1.0, 2.0, 0.3, np.pi / 2)]), BuildContext(shared={"transport": t})
+        LiveScene.Config(waypoints=[(1.0, 2.0, 0.3, np.pi / 2)]), BuildContext(transport=t)
     )
     (T,) = scene.base_waypoints()
     np.testing.assert_allclose(T[:3, 3], [1.0, 2.0, 0.3])

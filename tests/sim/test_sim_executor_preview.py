@@ -8,16 +8,14 @@ from PIL import Image
 
 from octosplat.core.errors import PluginError, ValidationError
 from octosplat.core.geometry import look_at
-from octosplat.core.interfaces import BuildContext
-from octosplat.core.types import Viewpoint
+from octosplat.core.interfaces import BuildContext, PluginConfig, Scene
+from octosplat.core.types import Frame, Viewpoint
 from octosplat.sim.executor import SimExecutor
 from octosplat.sim.preview import preview
 
 
 def test_executor_renders_the_viewpoint(pepper_row, small_camera) -> None:
-    ex = SimExecutor(
-        SimExecutor.Config(), BuildContext(intrinsics=small_camera, shared={"scene": pepper_row})
-    )
+    ex = SimExecutor(SimExecutor.Config(), BuildContext(intrinsics=small_camera, scene=pepper_row))
     T = look_at([0.5, -0.55, 0.7], [0.5, 0.0, 0.55])
     f = ex.execute(Viewpoint(T, kind="exploration"))
     assert f is not None and np.array_equal(f.T_world_cam, T) and f.rgb.shape == (120, 160, 3)
@@ -26,8 +24,36 @@ def test_executor_renders_the_viewpoint(pepper_row, small_camera) -> None:
         ex.execute(Viewpoint(np.eye(4) * 2))
 
 
+class _RecordingScene(Scene):
+    """Passes observations through to a real scene and keeps every frame it returned."""
+
+    name = "recording"
+    Config = PluginConfig
+
+    def __init__(self, inner: Scene) -> None:
+        super().__init__(PluginConfig())
+        self.inner = inner
+        self.frames: list[Frame] = []
+
+    def observe(self, intrinsics, T_world_cam):
+        self.frames.append(self.inner.observe(intrinsics, T_world_cam))
+        return self.frames[-1]
+
+
+def test_executor_does_not_mutate_the_scenes_frame(pepper_row, small_camera) -> None:
+    scene = _RecordingScene(pepper_row)
+    ex = SimExecutor(SimExecutor.Config(), BuildContext(intrinsics=small_camera), scene=scene)
+    f = ex.execute(Viewpoint(look_at([0.5, -0.55, 0.7], [0.5, 0.0, 0.55]), kind="exploitation"))
+    (original,) = scene.frames
+    assert f is not original and f.extras["viewpoint_kind"] == "exploitation"
+    assert "viewpoint_kind" not in original.extras  # the scene's frame is left as it was
+    assert f.extras.keys() - {"viewpoint_kind"} == original.extras.keys()
+    assert f.frame_id == original.frame_id and np.array_equal(f.rgb, original.rgb)
+    assert f.ground_truth is original.ground_truth
+
+
 def test_executor_failures_are_deterministic(pepper_row, small_camera) -> None:
-    ctx = BuildContext(intrinsics=small_camera, shared={"scene": pepper_row})
+    ctx = BuildContext(intrinsics=small_camera, scene=pepper_row)
     T = look_at([0.5, -0.55, 0.7], [0.5, 0.0, 0.55])
     runs = []
     for _ in range(2):

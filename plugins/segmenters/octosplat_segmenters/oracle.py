@@ -1,5 +1,8 @@
-"""Oracle segmenters for simulated frames: the ground truth itself, and the ground truth with
-the paper's object-level noise (each object keeps its class with probability P)."""
+"""Oracle segmenters for annotated (simulated) frames: the ground truth itself, and the ground
+truth with the paper's object-level noise (each object keeps its class with probability P).
+
+They read only the frame's documented annotations (:class:`~octosplat.core.types.GroundTruth`:
+``labels``, ``instances`` and ``stuff``), so any source that fills them in will do."""
 
 from __future__ import annotations
 
@@ -10,8 +13,8 @@ from pydantic import Field
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import BuildContext, PluginConfig, Segmentation, Segmenter
+from octosplat.core.label_noise import object_label_noise
 from octosplat.core.types import Frame, GroundTruth
-from octosplat.sim.noise import object_label_noise
 
 
 def require_ground_truth(frame: Frame) -> GroundTruth:
@@ -60,7 +63,8 @@ class NoisyOracleSegmenter(Segmenter):
         noise_on_stuff: bool = Field(
             False,
             description="Also flip amorphous surfaces (ground, walls) as if they were object masks; "
-            "a segmenter outputs masks for objects only, so by default they keep their class.",
+            "a segmenter outputs masks for objects only, so by default they keep their class "
+            "(the frame's ground_truth.stuff mask; a frame without one flips every object).",
         )
 
     def __init__(self, config: Config, context: BuildContext | None = None) -> None:
@@ -70,7 +74,7 @@ class NoisyOracleSegmenter(Segmenter):
     def segment(self, frame: Frame) -> Segmentation:
         """Noisy labels [H, W] int64 and confidence [H, W] float32 for a simulated frame."""
         gt = require_ground_truth(frame)
-        stuff = None if self.config.noise_on_stuff else frame.extras.get("stuff")
+        stuff = None if self.config.noise_on_stuff else gt.stuff
         labels, conf = object_label_noise(
             gt.labels, gt.instances, self.config.p_correct, self.seed, frame.frame_id, keep=stuff
         )

@@ -1,5 +1,7 @@
 """Training of the pixel classifier on simulator frames, and the ``octosplat segmenter train``
-command. Frames come from the embedded scenes' held-out novel views (ground-truth labels);
+command. Frames come from the held-out novel views of scenes built through the plugin registry
+and observed through the public scene interface (a
+:class:`~octosplat.core.interfaces.GroundTruthScene`, whose frames carry ground-truth labels);
 pixels are sampled class-balanced; a few hundred Adam steps on CPU take seconds."""
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from octosplat.core.errors import ValidationError
+from octosplat.core.interfaces import BuildContext, GroundTruthScene
 from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame
 from octosplat_segmenters.pixel_classifier import PixelMLP, pixel_features, save_model, torch_threads
 
@@ -33,6 +37,9 @@ HELD_OUT_SCENES: tuple[tuple[str, dict[str, Any]], ...] = (
 )
 """Rows not trained on, for the validation figures the command prints."""
 
+TRAINING_HFOV_DEG = 69.4
+"""Horizontal field of view of the training camera, degrees (a D435-class colour camera)."""
+
 
 def scene_frames(
     scenes: Iterable[tuple[str, dict[str, Any]]],
@@ -40,13 +47,23 @@ def scene_frames(
     intrinsics: CameraIntrinsics,
     seed: int,
 ) -> Iterator[Frame]:
-    """Observed frames from held-out novel views of each ``(scene name, options)``."""
+    """Observed frames from held-out novel views of each ``(scene name, options)``.
+
+    Each scene is built through the plugin registry as the pipeline builds it (``options`` and
+    ``seed`` go into its config) and observed with :meth:`~octosplat.core.interfaces.Scene.observe`.
+
+    Raises:
+        ValidationError: naming ``scene`` for a scene without ground truth (no labels to train on).
+    """
     from octosplat.plugins import get_registry
 
     registry = get_registry()
+    context = BuildContext(intrinsics=intrinsics, seed=seed, registry=registry)
     for name, options in scenes:
-        cls = registry.get("scene", name)
-        scene = cls(cls.Config(**{"seed": seed, **options}))
+        config = registry.get("scene", name).Config(**{"seed": seed, **options})
+        scene = registry.build("scene", config, context)
+        if not isinstance(scene, GroundTruthScene):
+            raise ValidationError("scene", name, "a scene with ground truth (a GroundTruthScene)")
         for T in scene.novel_view_poses(frames_per_scene, seed=seed + 101):
             yield scene.observe(intrinsics, T)
 
@@ -124,11 +141,10 @@ def per_class_iou(pred: np.ndarray, true: np.ndarray) -> list[float]:
 
 def run_train(args: argparse.Namespace) -> int:
     """The ``octosplat segmenter train`` command."""
-    from octosplat.sim.scenes import default_intrinsics
     from octosplat_segmenters.pixel_classifier import PixelClassifierSegmenter
 
     t0 = time.perf_counter()
-    intrinsics = default_intrinsics(args.width, args.height)
+    intrinsics = CameraIntrinsics.from_fov(args.width, args.height, TRAINING_HFOV_DEG)
     rng = np.random.default_rng(args.seed)
     frames = scene_frames(DEFAULT_SCENES, args.frames, intrinsics, args.seed)
     x, y = sample_pixels(frames, args.pixels, rng)

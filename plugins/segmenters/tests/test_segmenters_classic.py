@@ -8,7 +8,7 @@ from segmenter_checks import balanced_accuracy, check_segmentation
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import BuildContext
-from octosplat.core.types import CameraIntrinsics, Frame
+from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth
 from octosplat.plugins import get_registry
 from octosplat_segmenters.color import ColorSegmenter, rgb_to_hsv
 from octosplat_segmenters.oracle import NoisyOracleSegmenter, OracleSegmenter
@@ -37,7 +37,7 @@ def test_noisy_oracle_flips_whole_objects_at_rate_1_minus_p(sim_frames) -> None:
         inst, true = f.ground_truth.instances, f.ground_truth.labels
         assert np.allclose(s.confidence[s.labels == true], 0.7)
         assert np.allclose(s.confidence[s.labels != true], 0.15)
-        stuff = f.extras["stuff"]
+        stuff = f.ground_truth.stuff
         assert stuff.any() and np.array_equal(s.labels[stuff], true[stuff])  # the ground keeps its class
         for i in np.unique(inst[(inst >= 0) & ~stuff]):
             m = inst == i
@@ -55,8 +55,42 @@ def test_noisy_oracle_can_flip_the_ground_too(sim_frames) -> None:
         NoisyOracleSegmenter.Config(p_correct=0.0, noise_on_stuff=True), BuildContext(seed=4)
     )
     f = sim_frames[0]
-    stuff = f.extras["stuff"]
+    stuff = f.ground_truth.stuff
     assert (seg.segment(f).labels[stuff] != f.ground_truth.labels[stuff]).all()
+
+
+def test_noisy_oracle_keeps_the_stuff_its_frame_declares() -> None:
+    """A frame built by hand (no simulator): the ``ground_truth.stuff`` mask alone decides what
+    keeps its class; the frame's extras play no part."""
+    H, W = 4, 6
+    cam = CameraIntrinsics.from_fov(W, H, 60.0)
+    instances = np.arange(H * W, dtype=np.int64).reshape(H, W)  # every pixel its own object
+    labels = np.ones((H, W), np.int64)
+    stuff = np.zeros((H, W), bool)
+    stuff[:2] = True
+
+    def frame(stuff_mask, extras):
+        gt = GroundTruth(labels, instances, np.ones((H, W), np.float32), stuff=stuff_mask)
+        rgb = np.zeros((H, W, 3), np.uint8)
+        return Frame(rgb, np.ones((H, W), np.float32), cam, np.eye(4), ground_truth=gt, extras=extras)
+
+    seg = NoisyOracleSegmenter(NoisyOracleSegmenter.Config(p_correct=0.0), BuildContext(seed=1))
+    out = seg.segment(frame(stuff, {"stuff": ~stuff}))
+    assert (out.labels[stuff] == 1).all() and (out.confidence[stuff] == 0.0).all()
+    assert (out.labels[~stuff] != 1).all()  # p_correct 0: every object flips
+    assert (seg.segment(frame(None, {"stuff": stuff})).labels != 1).all()  # no mask: all flip
+
+
+def test_oracles_do_not_import_the_simulator() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, octosplat_segmenters.oracle, octosplat_segmenters.train; "
+        "print(sorted(m for m in sys.modules if m.startswith('octosplat.sim')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 def test_oracles_need_simulated_frames() -> None:
