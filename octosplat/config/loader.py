@@ -317,10 +317,21 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     parts = [p for p in key.strip().split(".")]
     if not key.strip() or any(not p for p in parts):
         raise ConfigError([f"--set {text}: the key must be a dotted path like backbone.iterations"])
+    if not raw.strip():
+        return parts, ""
+    loader = None
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
-    except yaml.YAMLError as e:
-        raise ConfigError([f"--set {text}: the value is not valid YAML: {e}"]) from None
+        loader = _BoundedLoader(raw)
+        node = loader.get_single_node()
+        if node is not None and _expanded_size(node, {}) > MAX_NODES:
+            raise ConfigError([f"--set {text}: more than {MAX_NODES} values once aliases are expanded"])
+        value = None if node is None else loader.construct_document(node)
+    except (yaml.YAMLError, RecursionError) as e:
+        problem = " ".join(str(e).split()) if isinstance(e, yaml.YAMLError) else "nested too deeply"
+        raise ConfigError([f"--set {text}: the value is not valid YAML: {problem}"]) from None
+    finally:
+        if loader is not None:
+            loader.dispose()
     return parts, value
 
 

@@ -96,6 +96,14 @@ def test_too_many_aliases_and_a_self_referencing_alias_are_refused(tmp_path: Pat
     assert "aliases" in _one_line_error(_write(tmp_path, "a: &a [*a]\n", "self.yaml"))
 
 
+def test_an_anchor_bomb_in_an_override_fails_fast() -> None:
+    value = "[" + ",".join(["&a [1,1,1,1,1,1,1,1,1]"] + [f"&{c} [" + ",".join([f"*{p}"] * 9) + "]"
+                                                        for p, c in zip("abcdefgh", "bcdefghi")]) + "]"
+    t0 = time.perf_counter()
+    msg = _one_line_error(None, [f"scene.note={value}"])
+    assert time.perf_counter() - t0 < 0.5 and "aliases" in msg and msg.startswith("--set scene.note=")
+
+
 def test_a_few_aliases_still_work(tmp_path: Path) -> None:
     p = _write(tmp_path, "camera: &cam {width: 160, height: 120}\neval: {novel_views: 2}\n")
     assert load_config(p).camera.width == 160
