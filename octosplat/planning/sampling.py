@@ -2,7 +2,7 @@
 
 Also the pipeline's ``sampler:`` section (:class:`SamplerConfig`), which groups everything from
 targets to the top-K cut. Sampling is pure geometry in the world frame: reachability, collision
-and gains come later (:mod:`octosplat.planning.selection`).
+and gains come later (:mod:`octosplat.planning.candidates`).
 """
 
 from __future__ import annotations

@@ -31,10 +31,15 @@ FIXTURE = Path(__file__).parent / "fixtures" / "graph_plans.ckpt"
 @pytest.fixture(scope="module")
 def recorded():
     steps = load_checkpoint(FIXTURE)["steps"]
-    robot = {k: v for k, v in steps[0]["robot"].items() if k != "executor"}
     assert all(s["robot"] == steps[0]["robot"] for s in steps)
-    table = ReachabilityTable.build(ArmModel(RobotConfig(**robot)))
+    table = ReachabilityTable.build(ArmModel(_config(RobotConfig, steps[0]["robot"], unused={"executor"})))
     return steps, table
+
+
+def _config(cls, recorded: dict, unused: set[str] = frozenset()):
+    """``cls`` from the recorded values, leaving out sections planning does not read (the
+    sampler's ``targets``: targets are recorded inputs; the robot's ``executor``)."""
+    return cls(**{k: v for k, v in recorded.items() if k not in unused})
 
 
 def _viewpoint(t: dict) -> Viewpoint:
@@ -78,7 +83,7 @@ def _replan(step: dict, table: ReachabilityTable, **planner_options):
         gains,
         current,
         np.asarray(step["T_world_base"]),
-        SamplerConfig(**step["sampler"]),
+        _config(SamplerConfig, step["sampler"], unused={"targets"}),
         targets,
         K,
     )
