@@ -100,9 +100,6 @@ class EvalConfig(PluginConfig):
     novel_views: int = Field(
         8, ge=0, le=10_000, description="Held-out novel-view poses for PSNR/SSIM/depth L1/mIoU."
     )
-    fruit_probability: float = Field(
-        0.5, ge=0, le=1, description="A Gaussian counts as fruit when its fruit probability exceeds this."
-    )
     phenotyping: PhenotypingConfig = Field(
         default_factory=PhenotypingConfig,
         description="Fruit denoising and DBSCAN clustering for count and volume.",
@@ -137,4 +134,10 @@ class BagConfig(PluginConfig):
     )
     camera_frame_is_optical: bool = Field(
         True, description="False when topics.camera_frame is a body frame (x forward, z up), not optical."
+    )
+    sensor_noise: Literal["recorded", "resimulate"] = Field(
+        "recorded",
+        description="replay maps the recorded colour and depth, or (resimulate) draws them again from the "
+        "recorded ground truth with the config's scene noise, as the live simulator draws them; with "
+        "topics.labels null the segmenter also draws its labels again (fixed-trajectory comparisons).",
     )

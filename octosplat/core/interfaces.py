@@ -220,6 +220,10 @@ class RenderOutput:
     alpha: np.ndarray
 
 
+UNCERTAIN_CLASS = -1
+"""Class of a Gaussian whose semantics are not decided: neither fruit nor background."""
+
+
 class SplatBackbone(Component):
     """A semantic Gaussian Splatting map optimised from posed, segmented frames."""
 
@@ -238,7 +242,13 @@ class SplatBackbone(Component):
 
     @abc.abstractmethod
     def points(self, label: int | None = None) -> np.ndarray:
-        """[N, 3] Gaussian centres, optionally only those whose likeliest class is ``label``."""
+        """[N, 3] Gaussian centres, optionally only those of class ``label`` by
+        :meth:`class_labels` (the rule every consumer -- targets, evaluation, reports -- uses)."""
+
+    @abc.abstractmethod
+    def class_labels(self) -> Any:
+        """[N] int64 class of every Gaussian by the backbone's class rule, or
+        :data:`UNCERTAIN_CLASS` where its semantics do not decide (a torch tensor or numpy array)."""
 
     @abc.abstractmethod
     def semantic_probs(self) -> Any:

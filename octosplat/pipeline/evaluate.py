@@ -38,20 +38,14 @@ class Evaluation:
     views: list[tuple[str, Any, Any, Any]] = field(default_factory=list)
 
 
-def fruit_points(c: Components, fruit_probability: float) -> np.ndarray:
-    """Reconstructed fruit points: centres of fruit Gaussians, or fruit voxels without splats."""
+def fruit_points(c: Components) -> np.ndarray:
+    """Reconstructed fruit points: centres of the Gaussians the backbone's class rule calls fruit,
+    or fruit voxels without splats."""
     if c.backbone is None:
         return np.asarray(c.occupancy.occupied_points(label=int(SemanticClass.FRUIT)), dtype=np.float64)
     if c.backbone.num_gaussians == 0:
         return np.zeros((0, 3))
-    from octosplat.pipeline.loop import gaussian_class_probs
-
-    probs = gaussian_class_probs(c.backbone)
-    pts = c.backbone.points()
-    fruit = (probs[:, int(SemanticClass.FRUIT)] > fruit_probability) & (
-        probs.argmax(axis=1) == int(SemanticClass.FRUIT)
-    )
-    return pts[fruit]
+    return np.asarray(c.backbone.points(int(SemanticClass.FRUIT)), dtype=np.float64).reshape(-1, 3)
 
 
 def evaluate(config: Any, c: Components) -> Evaluation:
@@ -62,7 +56,7 @@ def evaluate(config: Any, c: Components) -> Evaluation:
 
     cfg = config.eval
     ev = Evaluation()
-    ev.fruit_points = fruit_points(c, cfg.fruit_probability)
+    ev.fruit_points = fruit_points(c)
     m = ev.metrics
     truth = c.truth_scene.ground_truth() if c.truth_scene is not None else None
     if truth is not None:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from octosplat.core.errors import ValidationError
-from octosplat.core.types import Viewpoint
+from octosplat.core.types import SemanticClass, Viewpoint
 from octosplat.pipeline.build import Components
 from octosplat.pipeline.mapper import Mapper, MappingLog
 from octosplat.pipeline.timing import ViewpointTiming
@@ -154,15 +154,13 @@ class ActiveLoop:
     # -- one step ----------------------------------------------------------------------------
     def targets(self) -> list:
         """Fruit targets: DBSCAN clusters of fruit Gaussians (or fruit voxels without splats)."""
-        from octosplat.planning.targets import targets_from_gaussians, targets_from_occupancy
+        from octosplat.planning.targets import targets_from_fruit_points, targets_from_occupancy
 
         cfg = self.config.sampler.targets
         if self.c.backbone is not None:
             if self.c.backbone.num_gaussians == 0:
                 return []
-            return targets_from_gaussians(
-                self.c.backbone.points(), gaussian_class_probs(self.c.backbone), cfg
-            )
+            return targets_from_fruit_points(self.c.backbone.points(int(SemanticClass.FRUIT)), cfg)
         return targets_from_occupancy(self.c.occupancy, cfg)
 
     def _current(self, T_world_base: np.ndarray) -> Viewpoint:

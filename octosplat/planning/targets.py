@@ -1,7 +1,8 @@
 """Fruit targets: DBSCAN clusters of converged fruit Gaussians, or of fruit voxels (occupancy-only).
 
-A Gaussian counts once its fruit probability exceeds ``fruit_probability`` and fruit is its
-likeliest class. Points are first pooled on a fine grid (counts become DBSCAN sample weights),
+The pipeline clusters the Gaussians its backbone's class rule calls fruit
+(:func:`targets_from_fruit_points`); :func:`targets_from_gaussians` applies the same rule to raw
+class probabilities. Points are first pooled on a fine grid (counts become DBSCAN sample weights),
 which keeps clustering fast for dense splats. Nothing here samples viewpoints.
 """
 
@@ -25,13 +26,6 @@ class TargetConfig(PluginConfig):
 
     eps: float = Field(0.02, gt=0, description="DBSCAN neighbourhood radius in metres.")
     min_samples: int = Field(10, ge=1, description="DBSCAN minimum points (Gaussians) per cluster core.")
-    fruit_probability: float = Field(
-        0.5,
-        ge=0,
-        lt=1,
-        description="A Gaussian has converged to fruit when its fruit probability exceeds this and fruit "
-        "is its likeliest class.",
-    )
     fruit_class: int = Field(int(SemanticClass.FRUIT), ge=0, description="Class id of the target semantics.")
     pool: float | None = Field(
         None,
@@ -92,8 +86,12 @@ def cluster_targets(
     return targets
 
 
-def converged_fruit(points: np.ndarray, class_probs: np.ndarray, config: TargetConfig) -> np.ndarray:
-    """The rows of ``points`` [N, 3] whose class distribution ``class_probs`` [N, C] converged to fruit.
+def converged_fruit(
+    points: np.ndarray, class_probs: np.ndarray, config: TargetConfig, min_probability: float = 0.5
+) -> np.ndarray:
+    """The rows of ``points`` [N, 3] whose class distribution ``class_probs`` [N, C] converged to
+    fruit: fruit is the likeliest class with a probability above ``min_probability`` (the
+    backbones' default class rule, ``backbone.class_rule``).
 
     Rows are normalised to sum to one (scores are accepted); rows with a non-finite or negative
     entry, a zero sum or a non-finite position are ignored and counted in the log.
@@ -119,16 +117,27 @@ def converged_fruit(points: np.ndarray, class_probs: np.ndarray, config: TargetC
             "targets: ignored %d Gaussians with invalid positions or class probabilities", int((~good).sum())
         )
     p = probs[good] / total[good, None]
-    fruit = (p[:, config.fruit_class] > config.fruit_probability) & (p.argmax(axis=1) == config.fruit_class)
+    fruit = (p[:, config.fruit_class] > min_probability) & (p.argmax(axis=1) == config.fruit_class)
     return points[good][fruit]
 
 
 def targets_from_gaussians(
-    points: np.ndarray, class_probs: np.ndarray, config: TargetConfig | None = None
+    points: np.ndarray,
+    class_probs: np.ndarray,
+    config: TargetConfig | None = None,
+    min_probability: float = 0.5,
 ) -> list[Target]:
-    """Fruit targets of a splat map: DBSCAN over the centres [N, 3] of converged fruit Gaussians."""
+    """Fruit targets of a splat map: DBSCAN over the centres [N, 3] of converged fruit Gaussians
+    (:func:`converged_fruit`)."""
     config = config or TargetConfig()
-    fruit = converged_fruit(points, class_probs, config)
+    return targets_from_fruit_points(converged_fruit(points, class_probs, config, min_probability), config)
+
+
+def targets_from_fruit_points(fruit: np.ndarray, config: TargetConfig | None = None) -> list[Target]:
+    """Fruit targets: DBSCAN over fruit Gaussian centres [N, 3] (metres), already classified."""
+    config = config or TargetConfig()
+    fruit = np.asarray(fruit, dtype=np.float64).reshape(-1, 3)
+    fruit = fruit[np.all(np.isfinite(fruit), axis=1)]
     pool = config.eps / 4.0 if config.pool is None else config.pool
     targets = cluster_targets(fruit, config.eps, config.min_samples, pool)
     log.debug("targets: %d clusters from %d converged fruit Gaussians", len(targets), len(fruit))

@@ -9,7 +9,9 @@ checkpoints and PLY export. It never imports a backbone plugin.
 
 What a mixin may rely on (and nothing else):
 
-* ``semantic_probs()`` [N, C] and ``semantic_distance(label)`` [N] per Gaussian;
+* ``semantic_probs()`` [N, C] and ``semantic_distance(label)`` [N] per Gaussian, and
+  ``class_labels()`` [N] (the class rule: likeliest class above ``class_rule.min_probability``,
+  else uncertain);
 * ``semantic_key`` (the store field with the semantics) and ``neutral_semantics(n)``;
 * ``remove_gaussians(mask)`` and ``store`` (a :class:`~octosplat.splat.store.GaussianStore`);
 * loss terms by name (``"color"``, ``"depth"``, ``"semantic"``) and their weights, masks and
@@ -33,7 +35,13 @@ from pydantic import Field, SerializeAsAny, field_validator, model_validator
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
-from octosplat.core.interfaces import BuildContext, PluginConfig, RenderOutput, SplatBackbone
+from octosplat.core.interfaces import (
+    UNCERTAIN_CLASS,
+    BuildContext,
+    PluginConfig,
+    RenderOutput,
+    SplatBackbone,
+)
 from octosplat.core.types import CameraIntrinsics, Frame, check_rigid
 from octosplat.splat.keyframes import Camera, Keyframe, iteration_order, mapping_window
 from octosplat.splat.mixins import BackboneMixin, build_mixins, resolve_mixin_configs
@@ -95,6 +103,19 @@ class DensifyConfig(PluginConfig):
     )
 
 
+class ClassRule(PluginConfig):
+    """How a Gaussian's class probabilities become its class: part of every backbone's contract,
+    used by the fruit targets, the evaluation and the reports alike."""
+
+    min_probability: float = Field(
+        0.5,
+        ge=0.0,
+        lt=1.0,
+        description="A Gaussian takes its likeliest class only when that class's probability exceeds "
+        "this; otherwise it is uncertain (class -1): neither fruit nor background.",
+    )
+
+
 class BackboneConfig(PluginConfig):
     """Fields every Gaussian backbone shares (each backbone's ``Config`` subclasses this and adds
     ``type`` and its learning rates)."""
@@ -124,6 +145,9 @@ class BackboneConfig(PluginConfig):
     seed: int | None = Field(None, description="Seed of the keyframe draws; None uses the run's seed.")
     raster_backend: Literal["auto", "cpu", "reference", "gsplat"] = Field(
         "auto", description="Rasterizer backend (auto: gsplat on CUDA, else the compiled CPU kernel)."
+    )
+    class_rule: ClassRule = Field(
+        default_factory=ClassRule, description="How class probabilities become a Gaussian's class."
     )
     debug: bool = Field(False, description="Check every parameter for NaN/inf after each step (slower).")
     mixins: list[SerializeAsAny[PluginConfig]] = Field(
@@ -384,11 +408,18 @@ class GaussianBackbone(SplatBackbone):
             alpha=view.alpha.clamp(0.0, 1.0).float().cpu().numpy(),
         )
 
+    def class_labels(self) -> Tensor:
+        """[N] int64 class of every Gaussian: its likeliest class where that class's probability
+        exceeds ``config.class_rule.min_probability``, else :data:`UNCERTAIN_CLASS` (-1)."""
+        probs = self.semantic_probs()
+        p, label = probs.max(dim=1)
+        return torch.where(p > self.config.class_rule.min_probability, label, UNCERTAIN_CLASS)
+
     def points(self, label: int | None = None) -> np.ndarray:
-        """[N, 3] float64 Gaussian centres, optionally those whose likeliest class is ``label``."""
+        """[N, 3] float64 Gaussian centres, optionally those of class ``label`` (:meth:`class_labels`)."""
         means = self.store["means"].detach()
         if label is not None:
-            means = means[self.semantic_probs().argmax(dim=1) == int(label)]
+            means = means[self.class_labels() == int(label)]
         return means.double().cpu().numpy()
 
     def memory_bytes(self) -> dict[str, int]:

@@ -52,9 +52,9 @@ def test_unconverged_fruit_is_not_a_target():
     probs[: len(a)] = [0.3, 0.45, 0.25]  # likeliest fruit but below the threshold
     assert len(targets_from_gaussians(pts, probs)) == 1
     probs[: len(a)] = [0.1, 0.45, 0.45]
-    assert len(targets_from_gaussians(pts, probs, TargetConfig(fruit_probability=0.4))) == 2
+    assert len(targets_from_gaussians(pts, probs, min_probability=0.4)) == 2
     probs[: len(a)] = [0.0, 0.45, 0.55]  # above the threshold but leaf is likelier
-    assert len(targets_from_gaussians(pts, probs, TargetConfig(fruit_probability=0.4))) == 1
+    assert len(targets_from_gaussians(pts, probs, min_probability=0.4)) == 1
 
 
 def test_pooling_keeps_the_clusters_of_raw_dbscan():
