@@ -185,9 +185,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     scenes = parse_scenes(args.scene) if args.scene else args.scenes
     data = bench(
-        args.out, scenes=scenes, configs=args.configs, timeout=args.timeout, protocol=args.protocol
+        args.out,
+        scenes=scenes,
+        configs=args.configs,
+        timeout=args.timeout,
+        protocol=args.protocol,
+        workers=args.workers,
+        executor=args.executor,
+        address=args.address,
     )
     print(f"bench: {args.out}/bench.json, {args.out}/report.md")
+    if data["failed"]:
+        print(f"  {len(data['failed'])} experiment(s) failed twice; bench.json lists them under 'failed'")
     for claim, ok, detail in targets(data):
         mark = {True: "met", False: "NOT met", None: "not measured"}[ok]
         print(f"  [{mark}] {claim}: {detail}")
@@ -262,6 +271,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="runs/bench", help="Bench folder (finished experiments are reused).")
     b.add_argument("--configs", help="Folder with bench.yaml and bench_octomap_*.yaml (default: configs/).")
     b.add_argument("--timeout", type=float, default=None, help="Seconds allowed per experiment.")
+    b.add_argument(
+        "--workers", type=int, default=1, help="Experiments at once on this machine (serial executor)."
+    )
+    b.add_argument(
+        "--executor",
+        choices=("serial", "ray"),
+        default="serial",
+        help="serial: this machine; ray: each experiment a Ray task (pip install 'octosplat[cluster]').",
+    )
+    b.add_argument(
+        "--address", help="Ray cluster to join with --executor ray ('auto', HOST:PORT; default: start one)."
+    )
     b.set_defaults(func=cmd_bench)
 
     doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")

@@ -16,16 +16,14 @@ Two protocols:
   planner luck; the replay of the recorded condition reproduces the live run.
 
 Each experiment runs in its own process (clean peak memory) and writes an ordinary run folder;
-finished experiments are reused, so an interrupted bench continues where it stopped.
+finished experiments are reused, so an interrupted bench continues where it stopped. They run
+one at a time, several at once, or on a Ray cluster (:mod:`octosplat.pipeline.bench_exec`).
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import subprocess
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -209,45 +207,6 @@ def experiments_fixed(scenes: list[tuple[int, int]], backbones: list[str]) -> li
     return recordings + replays
 
 
-def _run_one(exp: Experiment, root: Path, configs: Path, timeout: float | None) -> dict | None:
-    folder = exp.folder(root)
-    metrics_file = folder / "metrics.json"
-    if metrics_file.exists():
-        return json.loads(metrics_file.read_text())
-    if folder.exists():  # an interrupted experiment: start it over
-        import shutil
-
-        shutil.rmtree(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    bag = exp.bag(root)
-    sets = [a for o in exp.overrides for a in ("--set", o)]
-    cli = [sys.executable, "-m", "octosplat.cli"]
-    if exp.kind == "run":
-        cmd = cli + ["run", str(configs / exp.config), "--out", str(folder), "--no-progress"] + sets
-        if exp.record:
-            if bag.exists():
-                import shutil
-
-                shutil.rmtree(bag)
-            cmd += ["--record", str(bag)]
-    else:
-        if not bag.exists():
-            log.warning("%s: no recording to replay at %s", exp.name, bag)
-            return None
-        cmd = cli + ["replay", str(bag), "--config", str(configs / exp.config), "--out", str(folder)] + sets
-    log.info("bench: %s %s row %d rep %d", exp.name, exp.condition, *exp.scene)
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-    except subprocess.TimeoutExpired:
-        log.warning("%s timed out", folder)
-        return None
-    if r.returncode != 0 or not metrics_file.exists():
-        tail = (r.stderr or r.stdout).strip().splitlines()[-5:]
-        log.warning("%s failed (exit %d): %s", folder, r.returncode, " | ".join(tail))
-        return None
-    return json.loads(metrics_file.read_text())
-
-
 def _stats(values: list[Any]) -> list[float] | None:
     v = [float(x) for x in values if isinstance(x, (int, float)) and math.isfinite(float(x))]
     if not v:
@@ -311,6 +270,9 @@ def bench(
     configs: str | Path | None = None,
     timeout: float | None = None,
     protocol: str = "active",
+    workers: int = 1,
+    executor: str = "serial",
+    address: str | None = None,
 ) -> dict:
     """Run (or continue) the bench and write ``bench.json`` and ``report.md``; returns bench.json.
 
@@ -320,8 +282,13 @@ def bench(
         configs: folder with bench.yaml and bench_octomap_*.yaml (default: configs/).
         timeout: seconds allowed per experiment.
         protocol: ``active`` or ``fixed`` (see the module docstring).
+        workers: experiments at once on this machine (``serial`` executor).
+        executor: ``serial`` (this machine) or ``ray`` (a Ray cluster, no shared filesystem
+            needed; see :mod:`octosplat.pipeline.bench_exec`).
+        address: the Ray cluster to join (``auto``, ``HOST:PORT``); None starts a local one.
     """
     from octosplat.core.errors import ValidationError
+    from octosplat.pipeline.bench_exec import check_executor, run_plan
     from octosplat.pipeline.bench_paired import paired_results, reproduction
     from octosplat.pipeline.bench_report import write_bench_report
     from octosplat.pipeline.provenance import provenance
@@ -329,18 +296,17 @@ def bench(
 
     if protocol not in PROTOCOLS:
         raise ValidationError("--protocol", protocol, " or ".join(PROTOCOLS))
+    check_executor(executor, workers, address)
     root = Path(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     cfg_dir = Path(configs) if configs else ROOT_CONFIGS
     backbones = [b for b in ("sgs", "surfel2d", "gs3lam") if b in get_registry().names("backbone")]
     chosen = scene_list(scenes) if isinstance(scenes, int) else list(scenes)
     plan = experiments_fixed(chosen, backbones) if protocol == "fixed" else experiments(chosen, backbones)
+    ran = run_plan(plan, root, cfg_dir, timeout, executor=executor, workers=workers, address=address)
     results: dict[tuple[str, str], list[dict]] = {}
     per_scene: list[dict] = []
-    for exp in plan:
-        m = _run_one(exp, root, cfg_dir, timeout)
-        if m is None:
-            continue
+    for exp, m in ran.finished:
         results.setdefault((exp.name, exp.condition), []).append(m)
         per_scene.append(
             {
@@ -358,6 +324,7 @@ def bench(
         "provenance": provenance(),
         "aggregate": aggregate(results),
         "runs": per_scene,
+        "failed": ran.failed,
     }
     if protocol == "fixed":
         data["paired"] = paired_results(per_scene)
