@@ -283,20 +283,30 @@ class _PoolRunner(_Runner):
 
 
 def read_tree(path: Path) -> dict[str, bytes]:
-    """Every file under ``path``: relative POSIX path -> contents (empty for a missing folder)."""
+    """Every file under ``path``: relative POSIX path -> contents, and each empty folder as
+    ``relative/path/`` -> ``b""`` (nothing for a missing folder)."""
     if not path.is_dir():
         return {}
-    return {p.relative_to(path).as_posix(): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+    out = {}
+    for p in sorted(path.rglob("*")):
+        rel = p.relative_to(path).as_posix()
+        if p.is_file():
+            out[rel] = p.read_bytes()
+        elif p.is_dir() and not any(p.iterdir()):
+            out[rel + "/"] = b""
+    return out
 
 
 def write_tree(path: Path, files: dict[str, bytes], last: str | None = None) -> None:
-    """Replace the folder ``path`` with ``files`` (relative path -> contents); ``last`` is
-    written last and atomically, so a folder holding it is complete."""
+    """Replace the folder ``path`` with ``files`` (:func:`read_tree`'s form); ``last`` is written
+    last and atomically, so a folder holding it is complete."""
     if path.exists():
         shutil.rmtree(path)
     path.mkdir(parents=True)
     for rel, data in files.items():
-        if rel != last:
+        if rel.endswith("/"):
+            (path / rel).mkdir(parents=True, exist_ok=True)
+        elif rel != last:
             (path / rel).parent.mkdir(parents=True, exist_ok=True)
             (path / rel).write_bytes(data)
     if last is not None and last in files:

@@ -15,7 +15,7 @@ import pytest
 
 import octosplat.pipeline.bench as bench_mod
 from octosplat.core.errors import OctoSplatError, ValidationError
-from octosplat.pipeline.bench import COMBINED, RESIMULATE, ROOT_CONFIGS, Experiment, bench
+from octosplat.pipeline.bench import COMBINED, RESIMULATE, ROOT_CONFIGS, Experiment, bench, experiments_fixed
 from octosplat.pipeline.bench_exec import check_executor, run_plan
 
 pytestmark = pytest.mark.slow
@@ -36,7 +36,7 @@ def _tiny_plan(scenes, backbones):
     keep = {("hybrid", COMBINED), ("sgs_ours", COMBINED)}
     return [
         e
-        for e in bench_mod.experiments_fixed(scenes, backbones)
+        for e in experiments_fixed(scenes, backbones)
         if (e.name, e.condition) in keep or (e.key == "octomap_0.01m@none/none" and e.scene == scenes[0])
     ]
 
@@ -113,10 +113,10 @@ def test_serial_bench_runs_every_experiment_of_the_plan(serial):
     assert keys == [
         ("hybrid", COMBINED, 1, 1),
         ("hybrid", COMBINED, 5, 1),
-        ("sgs_ours", COMBINED, 1, 1),
         ("octomap_0.01m", "none/none", 1, 1),
+        ("sgs_ours", COMBINED, 1, 1),
         ("sgs_ours", COMBINED, 5, 1),
-    ]
+    ]  # the plan's order
     assert set(data["reproduction_f1"]) == {"row1_rep1", "row5_rep1"}
     assert (root / "row1_rep1" / "recording.bag").is_dir() and (root / "row5_rep1" / "recording.bag").is_dir()
 
