@@ -281,7 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="serial: this machine; ray: each experiment a Ray task (pip install 'octosplat[cluster]').",
     )
     b.add_argument(
-        "--address", help="Ray cluster to join with --executor ray ('auto', HOST:PORT; default: start one)."
+        "--address",
+        help="Ray cluster for --executor ray ('auto', HOST:PORT; default: this machine's, else a new one).",
     )
     b.set_defaults(func=cmd_bench)
 

@@ -121,8 +121,9 @@ def run_plan(
         timeout: seconds allowed per try of an experiment.
         executor: ``serial`` (this machine) or ``ray``.
         workers: experiments at once on this machine (``serial`` only).
-        address: the Ray cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``); None starts a
-            local Ray instance unless one is running in this process already.
+        address: the Ray cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``); None joins
+            ``RAY_ADDRESS`` or a cluster ``ray start`` began on this machine, else starts a
+            local Ray instance (a Ray connection this process has already is used as it is).
 
     Raises:
         ValidationError: naming ``--executor``, ``--workers`` or ``--address`` for a bad value.
