@@ -137,6 +137,13 @@ class RunFolder:
             {k: loop.counters.get(k, 0) for k in ("rejected_frames", "failed_motions", "empty_plans")}
         )
         metrics["frames_without_depth"] = loop.counters.get("frames_without_depth", 0)
+        from octosplat.transport.products import transport_counters
+
+        metrics["transport"] = transport_counters(c.transport)
+        if metrics["transport"].get("frames_dropped") or metrics["transport"].get("rejected"):
+            log.warning("transport dropped or rejected frames: %s", metrics["transport"])
+        else:
+            log.info("transport: %s", metrics["transport"])
         cuda = [r["cuda_peak_mb"] for r in rows if r.get("cuda_peak_mb") is not None]
         metrics["cuda_peak_memory_mb"] = max(cuda) if cuda else None
         write_json(self.dir / "metrics.json", metrics)
@@ -148,6 +155,9 @@ class RunFolder:
         write_fruits_csv(self.dir / "fruits.csv", ev.phenotyping)
         if config.output.report:
             self._report(config, c, loop, ev, metrics, per_vp)
+        from octosplat.transport.products import publish_run_products
+
+        publish_run_products(c.transport, ev.phenotyping.rows(), ev.fruit_points, metrics)
         return metrics
 
     def _report(
@@ -234,6 +244,21 @@ def run(
         folder = RunFolder(out_dir or config.output.dir)
         folder.start(config)
     c = build_components(config, folder.dir)
+    try:  # the transport's sessions and threads end with the run, whatever happens
+        return _run_built(config, c, folder, resume, record, progress, stop_after)
+    finally:
+        c.transport.close()
+
+
+def _run_built(
+    config: Any,
+    c: Components,
+    folder: RunFolder,
+    resume: bool,
+    record: str | None,
+    progress: bool | None,
+    stop_after: int | None,
+) -> dict:
     bar = _progress(config, progress)
     taken = [0]
 

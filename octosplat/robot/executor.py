@@ -1,6 +1,7 @@
 """The robot's joint-goal executor: command the arm through a Transport, wait for the frame there.
 
-It sends a viewpoint's joint configuration as a goal and returns the first frame that arrives
+It sends a viewpoint's joint configuration as a goal (after the viewpoint's mobile-base pose, when
+that changed and the transport takes base goals) and returns the first frame that arrives
 afterwards from a camera pose matching the viewpoint (the arm has arrived), or None after a
 timeout. It does not plan motions: the arm's own controller (MoveIt, the xArm driver) does.
 """
@@ -111,7 +112,9 @@ class TransportExecutor(Executor):
                 "the 'transport' executor needs a transport (transport argument or BuildContext.transport)"
             )
         self._reader: _FrameReader | None = None
+        self._base_sent: np.ndarray | None = None
         self.failures = 0
+        self.goals = 0
 
     def _at_goal(self, frame: Frame, goal: Viewpoint) -> bool:
         cfg = self.config
@@ -121,6 +124,17 @@ class TransportExecutor(Executor):
         dist = float(np.linalg.norm(T[:3, 3] - G[:3, 3]))
         cos = float(np.clip(T[:3, 2] @ G[:3, 2], -1.0, 1.0))
         return dist <= cfg.position_tolerance and np.degrees(np.arccos(cos)) <= cfg.angle_tolerance_deg
+
+    def _send_base(self, viewpoint: Viewpoint) -> None:
+        """Send the viewpoint's base pose when it changed and the transport takes base goals (the
+        base's navigation drives there; a simulated robot puts its base there)."""
+        send = getattr(self.transport, "send_base_goal", None)
+        if send is None or viewpoint.T_world_base is None:
+            return
+        T = np.asarray(viewpoint.T_world_base, dtype=np.float64)
+        if self._base_sent is None or not np.array_equal(T, self._base_sent):
+            send(T)
+            self._base_sent = T.copy()
 
     def execute(self, viewpoint: Viewpoint) -> Frame | None:
         """Send ``viewpoint.joints`` and return the first later frame taken at the viewpoint.
@@ -137,7 +151,12 @@ class TransportExecutor(Executor):
             self._reader = _FrameReader(iter(self.transport.frames()), self.config.buffer)
         seen = self._reader.count
         try:
+            self._send_base(viewpoint)
+            publish_status = getattr(self.transport, "publish_status", None)
+            if publish_status is not None:
+                publish_status({"state": "moving", "goal": self.goals, "kind": viewpoint.kind})
             self.transport.send_joint_goal(joints, self.config.joint_names)
+            self.goals += 1
         except Exception as e:  # a refused goal is a failed motion, not a crash
             log.warning("joint goal refused by the transport: %s", e)
             self.failures += 1

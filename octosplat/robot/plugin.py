@@ -1,5 +1,5 @@
-"""Registers the robot components of the core distribution: the joint-goal ``transport`` executor
-and the ``live`` scene."""
+"""Registers the robot components of the core distribution: the joint-goal ``transport`` executor,
+the ``live`` scene and the ``octosplat sim-robot`` command."""
 
 from octosplat import hookimpl
 
@@ -12,3 +12,10 @@ def octosplat_register_executors(register):
 @hookimpl
 def octosplat_register_scenes(register):
     register("octosplat.robot.live_scene:LiveScene", name="live")
+
+
+@hookimpl
+def octosplat_register_commands(subparsers):
+    from octosplat.robot.commands import add_commands
+
+    add_commands(subparsers)

@@ -53,6 +53,22 @@ class CameraStreamConfig(PluginConfig):
         "/octosplat/joint_goal",
         description="Topic of the arm's joint goals (trajectory_msgs/JointTrajectory).",
     )
+    base_goal_topic: str | None = Field(
+        "/octosplat/base_goal",
+        description="Topic of the mobile base's goal pose (geometry_msgs/PoseStamped in the world frame, "
+        "sent when a viewpoint's base pose changes); null: not sent.",
+    )
+    status_topic: str | None = Field(
+        "/octosplat/status", description="Topic of the mapper's status (std_msgs/String, JSON); null: off."
+    )
+    fruits_topic: str | None = Field(
+        "/octosplat/fruits",
+        description="Topic of the fruit table at the end of a run (std_msgs/String, JSON); null: off.",
+    )
+    fruit_points_topic: str | None = Field(
+        "/octosplat/fruit_points",
+        description="Topic of the fruit points at the end of a run (sensor_msgs/PointCloud2); null: off.",
+    )
     sync_tolerance: float = Field(0.015, ge=0, description="Seconds two stamps may differ within one frame.")
     expect_labels: bool = Field(
         False, description="Frames carry labels and confidence (segmented upstream); else segmented here."
@@ -182,3 +198,22 @@ def decode_joint_goal(raw: bytes) -> tuple[list[str], Any]:
     if not msg.points:
         raise ValidationError("joint_goal.points", "[]", "at least one trajectory point")
     return list(msg.joint_names), np.asarray(msg.points[0].positions, dtype=np.float64)
+
+
+def base_goal_cdr(T_world_base: Any, frame_id: str, stamp: int = 0) -> bytes:
+    """CDR bytes of a ``geometry_msgs/PoseStamped`` goal for the mobile base at ``T_world_base``
+    [4, 4] in ``frame_id`` (the world frame).
+
+    Raises:
+        ValidationError: naming ``T_world_base`` when it is not a finite rigid transform.
+    """
+    from octosplat.core.types import check_rigid
+    from octosplat.io.ros_messages import pose_stamped_msg
+
+    msg = pose_stamped_msg(check_rigid(T_world_base, "T_world_base"), stamp, frame_id)
+    return bytes(typestore().serialize_cdr(msg, msg.__msgtype__))
+
+
+def decode_base_goal(raw: bytes) -> Any:
+    """[4, 4] base pose of a CDR ``geometry_msgs/PoseStamped`` goal."""
+    return decode_pose(typestore().deserialize_cdr(raw, "geometry_msgs/msg/PoseStamped").pose)

@@ -9,18 +9,25 @@ on loopback only; anything wider is an explicit config choice.
 Messages of one frame share a header stamp; a frame is emitted once colour, depth, camera info
 and pose with the same stamp (within ``sync_tolerance``) have arrived. Corrupt messages and
 frames that fail validation are dropped and counted in :attr:`ZenohTransport.stats`.
+
+Out go joint goals (``trajectory_msgs/JointTrajectory``), the mobile base's goal pose
+(``geometry_msgs/PoseStamped``), a status string and, at the end of a run, the fruit table and
+fruit point cloud (:mod:`octosplat.transport.products`). A goal is sent once some subscriber
+(the bridge, or a simulated robot) matches its key, so a goal is not lost while the link comes up.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import time
 from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
 
+from octosplat.core.errors import PluginError
 from octosplat.core.interfaces import BuildContext, Transport
 from octosplat.core.types import Frame
 from octosplat.io.ros_messages import frame_messages, typestore
@@ -28,13 +35,45 @@ from octosplat.transport.assembly import (
     ROLES,
     CameraStreamConfig,
     FrameAssembler,
+    base_goal_cdr,
     decode_joint_goal,
     joint_trajectory_cdr,
 )
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ZenohTransport", "decode_joint_goal"]
+__all__ = ["ZenohTransport", "decode_joint_goal", "open_session", "topic_key"]
+
+
+def topic_key(namespace: str, topic: str) -> str:
+    """The Zenoh key of a ROS topic as zenoh-bridge-ros2dds maps it: leading slash dropped,
+    the bridge's ``namespace`` prefixed (``/robot1`` + ``/camera/pose`` -> ``robot1/camera/pose``)."""
+    parts = [p for p in (namespace.strip("/"), topic.strip("/")) if p]
+    return "/".join(parts)
+
+
+def open_session(
+    mode: str, connect: Sequence[str], listen: Sequence[str], multicast_scouting: bool = False
+) -> Any:
+    """A Zenoh session with explicit endpoints (no multicast discovery unless asked).
+
+    Raises:
+        PluginError: naming the endpoints when the session cannot be opened (e.g. the listen
+            port is taken).
+    """
+    import zenoh
+
+    zc = zenoh.Config()
+    zc.insert_json5("mode", json.dumps(mode))
+    zc.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    try:
+        return zenoh.open(zc)
+    except Exception as e:  # zenoh raises its own ZError
+        raise PluginError(
+            f"cannot open a Zenoh {mode} session (connect {list(connect)}, listen {list(listen)}): {e}"
+        ) from e
 
 
 class ZenohTransport(Transport):
@@ -59,18 +98,17 @@ class ZenohTransport(Transport):
         )
         namespace: str = Field("", description="Key prefix the bridge adds to every topic (its 'namespace').")
         max_pending: int = Field(16, ge=1, description="Incomplete frames kept before the oldest is dropped.")
+        match_timeout: float = Field(
+            10.0,
+            ge=0,
+            description="Seconds a goal waits for a subscriber on its key (the bridge or the robot) "
+            "before it is refused.",
+        )
 
     def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
         super().__init__(config or self.Config(), context)
-        import zenoh
-
         cfg = self.config
-        zc = zenoh.Config()
-        zc.insert_json5("mode", json.dumps(cfg.mode))
-        zc.insert_json5("connect/endpoints", json.dumps(cfg.connect))
-        zc.insert_json5("listen/endpoints", json.dumps(cfg.listen))
-        zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
-        self.session = zenoh.open(zc)
+        self.session = open_session(cfg.mode, cfg.connect, cfg.listen, cfg.multicast_scouting)
         self.assembler = FrameAssembler(
             cfg.sync_tolerance, cfg.expect_labels, cfg.max_pending, cfg.max_frames
         )
@@ -83,12 +121,40 @@ class ZenohTransport(Transport):
                 self._subscribers.append(
                     self.session.declare_subscriber(self.key(topic), self._handler(role))
                 )
-        self._goal_pub = self.session.declare_publisher(self.key(cfg.joint_goal_topic))
+        self._publishers: dict[str, Any] = {}
+        self._goal_pub = self._publisher(cfg.joint_goal_topic)
 
     def key(self, topic: str) -> str:
         """The Zenoh key of a ROS topic (leading slash dropped, namespace prefixed)."""
-        parts = [p for p in (self.config.namespace.strip("/"), topic.strip("/")) if p]
-        return "/".join(parts)
+        return topic_key(self.config.namespace, topic)
+
+    def _publisher(self, topic: str) -> Any:
+        """The (reliable, blocking) publisher of ``topic``, declared on first use."""
+        import zenoh
+
+        if topic not in self._publishers:
+            self._publishers[topic] = self.session.declare_publisher(
+                self.key(topic), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+        return self._publishers[topic]
+
+    def _wait_for_subscriber(self, pub: Any, topic: str) -> None:
+        deadline = time.monotonic() + self.config.match_timeout
+        while not pub.matching_status.matching:
+            if time.monotonic() >= deadline:
+                raise PluginError(
+                    f"no subscriber on {self.key(topic)!r} within {self.config.match_timeout} s "
+                    f"(is the bridge or robot up at {self.config.connect or self.config.listen}?)"
+                )
+            time.sleep(0.02)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Frames received, dropped and rejected (see
+        :func:`~octosplat.transport.products.transport_counters`)."""
+        from octosplat.transport.products import transport_counters
+
+        return transport_counters(self)
 
     def _handler(self, role: str):
         def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: no Zenoh calls here
@@ -105,25 +171,67 @@ class ZenohTransport(Transport):
         return self.assembler.next_frame(timeout)
 
     def send_joint_goal(self, joints: np.ndarray, names: Sequence[str], seconds: float = 2.0) -> None:
-        """Publish a one-point ``JointTrajectory`` reaching ``joints`` [n] (radians) in ``seconds``."""
-        self._goal_pub.put(joint_trajectory_cdr(joints, list(names), seconds))
+        """Publish a one-point ``JointTrajectory`` reaching ``joints`` [n] (radians) in ``seconds``.
+
+        Raises:
+            ValidationError: naming ``joint_goal`` for a wrong count or non-finite values.
+            PluginError: when nothing subscribes to the goal key within ``match_timeout``.
+        """
+        raw = joint_trajectory_cdr(joints, list(names), seconds)
+        self._wait_for_subscriber(self._goal_pub, self.config.joint_goal_topic)
+        self._goal_pub.put(raw)
+
+    def send_base_goal(self, T_world_base: np.ndarray) -> None:
+        """Publish the mobile base's goal pose ``T_world_base`` [4, 4] (world frame) as a
+        ``PoseStamped`` on ``base_goal_topic`` (nothing when that is null)."""
+        topic = self.config.base_goal_topic
+        if not topic:
+            return
+        raw = base_goal_cdr(T_world_base, self.config.topics.world_frame, time.time_ns())
+        pub = self._publisher(topic)
+        self._wait_for_subscriber(pub, topic)
+        pub.put(raw)
+
+    def publish_status(self, status: dict[str, Any]) -> None:
+        """Publish ``status`` (JSON-serialisable, with a ``state``) on ``status_topic``."""
+        from octosplat.transport.products import cdr, string_msg
+
+        if self.config.status_topic:
+            self._publisher(self.config.status_topic).put(cdr(string_msg(json.dumps(status))))
+
+    def publish_products(
+        self, fruit_rows: list[dict], fruit_points: np.ndarray, status: dict[str, Any]
+    ) -> None:
+        """Publish the fruit table, the fruit points [N, 3] (world, metres) and ``status``."""
+        from octosplat.transport.products import cdr, fruit_table_json, point_cloud2_msg, string_msg
+
+        cfg = self.config
+        if cfg.fruits_topic:
+            self._publisher(cfg.fruits_topic).put(cdr(string_msg(fruit_table_json(fruit_rows))))
+        if cfg.fruit_points_topic:
+            msg = point_cloud2_msg(fruit_points, time.time_ns(), cfg.topics.world_frame)
+            self._publisher(cfg.fruit_points_topic).put(cdr(msg))
+        self.publish_status(status)
 
     def publish_frame(self, frame: Frame, stamp: int | None = None) -> None:
-        """Publish ``frame`` on the camera topics (what a robot, a simulator or a bridge sends)."""
+        """Publish ``frame`` on the camera topics (what a robot, a simulator or a bridge sends):
+        colour, depth, camera info, pose, and labels and confidence when the frame has them; never
+        its ground truth."""
         s = int(round(frame.timestamp * 1e9)) if stamp is None else int(stamp)
         ts = typestore()
         wanted = {getattr(self.config.topics, r) for r in ROLES}
         for topic, msg in frame_messages(frame, self.config.topics, s):
             if topic in wanted:
-                self.session.put(self.key(topic), bytes(ts.serialize_cdr(msg, msg.__msgtype__)))
+                self._publisher(topic).put(bytes(ts.serialize_cdr(msg, msg.__msgtype__)))
 
     def close(self) -> None:
-        """Undeclare everything and close the session (safe to call twice)."""
+        """Undeclare everything and close the session, releasing its ports (safe to call twice)."""
         if self._closed:
             return
         self._closed = True
         self.assembler.close()
         for sub in self._subscribers:
             sub.undeclare()
-        self._goal_pub.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
         self.session.close()
