@@ -196,7 +196,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     )
     print(f"bench: {args.out}/bench.json, {args.out}/report.md")
     if data["failed"]:
-        print(f"  {len(data['failed'])} experiment(s) failed twice; bench.json lists them under 'failed'")
+        print(f"  {len(data['failed'])} experiment(s) failed; bench.json lists them under 'failed'")
     for claim, ok, detail in targets(data):
         mark = {True: "met", False: "NOT met", None: "not measured"}[ok]
         print(f"  [{mark}] {claim}: {detail}")

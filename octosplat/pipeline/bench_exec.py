@@ -185,29 +185,30 @@ class _Scheduler:
 
     def run(self) -> dict[int, Outcome]:
         for i, exp in enumerate(self.plan):
-            rec = self.recording.get(exp.bag(self.root)) if exp.kind == "replay" else None
-            if rec is not None and rec not in self.outcomes:
+            metrics_file = exp.folder(self.root) / "metrics.json"
+            rec = self._recording_of(i)
+            if metrics_file.exists():  # finished before: reused as it is
+                self._finish(i, Outcome(json.loads(metrics_file.read_text())))
+            elif rec is not None and rec not in self.outcomes:
                 self.waiting.setdefault(rec, []).append(i)
             else:
                 self._start(i)
             self._collect(block=False)
         while self.pending:
             self._collect(block=True)
-        for rec, replays in self.waiting.items():  # recordings absent from the plan's runs
-            for j in replays:
-                self.outcomes.setdefault(j, Outcome(error=f"its recording ({self.plan[rec].key}) never ran"))
         return self.outcomes
+
+    def _recording_of(self, i: int) -> int | None:
+        """The plan index of the recording experiment ``i`` replays (None: none in the plan)."""
+        exp = self.plan[i]
+        return self.recording.get(exp.bag(self.root)) if exp.kind == "replay" else None
 
     def _start(self, i: int) -> None:
         exp = self.plan[i]
-        rec = self.recording.get(exp.bag(self.root)) if exp.kind == "replay" else None
+        rec = self._recording_of(i)
         if rec is not None and self.outcomes[rec].metrics is None:
             log.warning("%s skipped: its recording failed", _label(exp))
             self._finish(i, Outcome(error=f"its recording ({self.plan[rec].key}) failed"))
-            return
-        metrics_file = exp.folder(self.root) / "metrics.json"
-        if metrics_file.exists():
-            self._finish(i, Outcome(json.loads(metrics_file.read_text())))
             return
         self.tries[i] += 1
         self.pending[self.runner.submit(exp)] = i
