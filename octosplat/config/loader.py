@@ -1,9 +1,12 @@
 """Layered YAML loading: ``extends`` chains, deep merge, ``--set`` overrides, source positions.
 
 Layers, lowest first: the files an ``extends:`` key names (recursively, relative to the file),
-then the file itself, then ``--set a.b=value`` overrides (values parsed as YAML). Mappings merge
-key by key; lists and scalars replace; a mapping whose ``type`` changes replaces the old one
-(so options of the previous plugin do not linger). Every value remembers where it was set, so
+then the file itself, then ``--set a.b=value`` overrides (values parsed as YAML; all of them form
+one layer, so their order does not matter unless two set the same key). Mappings merge key by
+key; lists and scalars replace. A mapping whose ``type`` changes (a plugin section switched to
+another plugin) starts afresh, and what it held before is kept aside in :attr:`Layered.carried`:
+validation (:mod:`octosplat.config.pipeline`) restores the fields the new plugin also has and
+drops the others with a warning naming them. Every value remembers where it was set, so
 validation errors can point at ``file:line:column``.
 
 Reading is bounded, so no file can hang or exhaust a run: a config (and every file ``extends``
@@ -71,12 +74,37 @@ class Source:
 
 
 @dataclass
+class Carried:
+    """What a mapping held before a later layer changed its ``type``.
+
+    Attributes:
+        from_type: the ``type`` it had (None when it had none: the default plugin's).
+        data: its keys other than ``type`` (and what it carried from earlier changes).
+        sources: the source of every key path in ``data`` (absolute paths).
+        changed_at: where the new ``type`` was set.
+    """
+
+    from_type: Any
+    data: dict[str, Any]
+    sources: dict[Path_, Source]
+    changed_at: Source | None
+
+
+@dataclass
 class Layered:
-    """Merged config data plus the source of every key path."""
+    """Merged config data plus the source of every key path.
+
+    Attributes:
+        data: the merged values.
+        sources: key path -> where it was set.
+        files: the files read, lowest layer first.
+        carried: key path of a mapping whose ``type`` a layer changed -> what it held before.
+    """
 
     data: dict[str, Any] = field(default_factory=dict)
     sources: dict[Path_, Source] = field(default_factory=dict)
     files: list[str] = field(default_factory=list)
+    carried: dict[Path_, Carried] = field(default_factory=dict)
 
     def source_of(self, path: Path_) -> Source | None:
         """The source of ``path`` or of its closest ancestor that has one."""
@@ -231,7 +259,11 @@ def read_yaml(path: Path) -> tuple[dict[str, Any], dict[Path_, Source]]:
 
 
 def merge(base: Layered, data: dict[str, Any], sources: dict[Path_, Source], prefix: Path_ = ()) -> None:
-    """Deep-merge ``data`` (with its ``sources``) into ``base`` at ``prefix``, in place."""
+    """Deep-merge ``data`` (with its ``sources``) into ``base`` at ``prefix``, in place.
+
+    A mapping whose ``type`` differs from the one in ``base`` replaces it; the replaced keys are
+    recorded in ``base.carried`` (see the module docstring).
+    """
     target = base.data
     for key in prefix:
         target = target[key]
@@ -247,11 +279,46 @@ def merge(base: Layered, data: dict[str, Any], sources: dict[Path_, Source], pre
                 base.sources.setdefault(path, sources[path])
             merge(base, value, sources, path)
             continue
+        if isinstance(value, dict) and isinstance(old, dict):
+            _carry(base, path, old, sources.get(path + ("type",)))
+        else:
+            _drop_carried(base, path)
         _drop_sources(base.sources, path)
         target[key] = _copy(value)
         for p, s in sources.items():
             if p[: len(path)] == path:
                 base.sources[p] = s
+
+
+def _carry(base: Layered, path: Path_, old: dict[str, Any], changed_at: Source | None) -> None:
+    """Keep what the mapping at ``path`` held (and carried) before its ``type`` changes."""
+    data: dict[str, Any] = {}
+    kept: dict[Path_, Source] = {}
+    for p in sorted((p for p in base.carried if p[: len(path)] == path), key=len):
+        earlier = base.carried.pop(p)
+        node = data
+        for k in p[len(path) :]:
+            node = node.setdefault(k, {})
+        _deep_update(node, earlier.data)
+        kept.update(earlier.sources)
+    _deep_update(data, {k: v for k, v in old.items() if k != "type"})
+    kept.update({p: s for p, s in base.sources.items() if p[: len(path)] == path and p != path})
+    kept.pop(path + ("type",), None)
+    base.carried[path] = Carried(old.get("type"), _copy(data), kept, changed_at)
+
+
+def _drop_carried(base: Layered, path: Path_) -> None:
+    for p in [p for p in base.carried if p[: len(path)] == path]:
+        del base.carried[p]
+
+
+def _deep_update(target: dict[str, Any], update: dict[str, Any]) -> None:
+    """Merge ``update`` into ``target`` key by key (mappings recursively, the rest replaced)."""
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(target.get(key), dict):
+            _deep_update(target[key], value)
+        else:
+            target[key] = _copy(value)
 
 
 def _drop_sources(sources: dict[Path_, Source], path: Path_) -> None:
@@ -270,23 +337,35 @@ def _copy(value: Any) -> Any:
 def load_layers(path: str | Path, _chain: tuple[Path, ...] = (), _reads: list[int] | None = None) -> Layered:
     """Read ``path`` and everything its ``extends`` key names, merged lowest first.
 
+    Every file is one layer, applied in order (a parent's parents before the parent), so a
+    ``type`` change in any file carries over what every lower file set.
+
     Raises:
         ConfigError: for a cycle, a missing parent, more than :data:`MAX_FILES` file reads, or
             any problem :func:`read_yaml` reports.
     """
-    path = Path(path)
+    layered = Layered()
+    for file, data, sources in _read_layers(Path(path), _chain, [0] if _reads is None else _reads):
+        merge(layered, data, sources)
+        layered.files.append(file)
+    return layered
+
+
+def _read_layers(
+    path: Path, _chain: tuple[Path, ...], _reads: list[int]
+) -> list[tuple[str, dict[str, Any], dict[Path_, Source]]]:
+    """``(file, data, sources)`` of ``path`` and of every file its ``extends`` names, lowest first."""
     resolved = path.resolve()
     if resolved in _chain:
         cycle = " -> ".join(str(p) for p in _chain + (resolved,))
         raise ConfigError([f"{path}: 'extends' forms a cycle: {cycle}"])
-    _reads = [0] if _reads is None else _reads
     _reads[0] += 1
     if _reads[0] > MAX_FILES:
         raise ConfigError([f"{path}: 'extends' reads more than {MAX_FILES} files"])
     data, sources = read_yaml(path)
     parents = data.pop("extends", None)
     sources.pop(("extends",), None)
-    layered = Layered()
+    layers: list[tuple[str, dict[str, Any], dict[Path_, Source]]] = []
     if parents is not None:
         names = [parents] if isinstance(parents, str) else parents
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
@@ -297,12 +376,9 @@ def load_layers(path: str | Path, _chain: tuple[Path, ...] = (), _reads: list[in
             parent = path.parent / name
             if not parent.exists():
                 raise ConfigError([f"{path}: 'extends' names {name!r}, which does not exist ({parent})"])
-            sub = load_layers(parent, _chain + (resolved,), _reads)
-            merge(layered, sub.data, sub.sources)
-            layered.files.extend(sub.files)
-    merge(layered, data, sources)
-    layered.files.append(str(path))
-    return layered
+            layers += _read_layers(parent, _chain + (resolved,), _reads)
+    layers.append((str(path), data, sources))
+    return layers
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -336,22 +412,35 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def apply_overrides(layered: Layered, overrides: list[str]) -> None:
-    """Apply ``--set`` overrides in order, each recorded as its own source."""
+    """Apply ``--set`` overrides as one layer on top of ``layered``, each value recorded with
+    its own override as source.
+
+    The overrides are first combined (a later one wins where two set the same key), then
+    merged once, so ``--set backbone.type=X --set backbone.iterations=7`` and the reverse
+    order give the same config.
+    """
+    data: dict[str, Any] = {}
+    sources: dict[Path_, Source] = {}
     for text in overrides:
         parts, value = parse_override(text)
-        nested: Any = value
-        for key in reversed(parts):
-            nested = {key: nested}
         src = Source(f"--set {text}")
-        sources = {tuple(parts[:n]): src for n in range(1, len(parts) + 1)}
-        for p in list(_all_paths(value, tuple(parts))):
+        node = data
+        for n, key in enumerate(parts[:-1]):
+            if not isinstance(node.get(key), dict):
+                node[key] = {}
+                _drop_sources(sources, tuple(parts[: n + 1]))
+            node = node[key]
+        if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
+            _deep_update(node[parts[-1]], value)
+        else:
+            node[parts[-1]] = _copy(value)
+            _drop_sources(sources, tuple(parts))
+        for n in range(1, len(parts) + 1):
+            sources[tuple(parts[:n])] = src
+        for p in _all_paths(value, tuple(parts)):
             sources[p] = src
-        container = layered.data
-        for key in parts[:-1]:
-            if not isinstance(container.get(key), dict):
-                container[key] = {}
-            container = container[key]
-        merge(layered, nested, sources)
+    if data:
+        merge(layered, data, sources)
 
 
 def _all_paths(value: Any, prefix: Path_) -> list[Path_]:

@@ -2,13 +2,18 @@
 
 Plugin sections are discriminated unions on ``type`` over every registered class's ``Config``,
 so a YAML file selects any installed plugin by name and gets precise errors. Defaults are the
-paper's Table II values and live in the component configs.
+paper's Table II values and live in the component configs. A backbone's ``mixins`` entries are
+resolved by the backbone config itself (:data:`octosplat.splat.contract.MixinConfig`).
+
+When a layer changes a section's ``type``, :func:`restore_carried` keeps the fields the new
+plugin also has (from every lower layer) and drops the others with a warning naming them.
 """
 
 from __future__ import annotations
 
 import difflib
 import importlib
+import logging
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Union
@@ -16,11 +21,13 @@ from typing import Annotated, Any, Union
 from pydantic import BaseModel, BeforeValidator, Field, ValidationError, create_model
 
 from octosplat.config.budget import check_memory_budget
-from octosplat.config.loader import Layered, apply_overrides, load_layers
+from octosplat.config.loader import Layered, Path_, apply_overrides, load_layers
 from octosplat.config.sections import BagConfig, CameraConfig, EvalConfig, MissionConfig, OutputConfig
 from octosplat.core.errors import ConfigError
 from octosplat.core.interfaces import PluginConfig
 from octosplat.plugins import Registry, get_registry
+
+log = logging.getLogger(__name__)
 
 # section -> (component kind, default plugin name, may be null)
 PLUGIN_SECTIONS: dict[str, tuple[str, str, bool]] = {
@@ -44,13 +51,6 @@ EXECUTOR_DEFAULT = "sim"
 def _import(spec: str) -> type[BaseModel]:
     module, _, attr = spec.partition(":")
     return getattr(importlib.import_module(module), attr)
-
-
-def _named_to_dict(value: Any) -> Any:
-    """Let ``mixins: [robust_mapping]`` stand for ``[{type: robust_mapping}]``."""
-    if isinstance(value, str):
-        return {"type": value}
-    return value
 
 
 def _union(configs: list[type], kind: str) -> Any:
@@ -92,24 +92,6 @@ def fill_default_types(data: dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def _backbone_members(registry: Registry) -> list[type]:
-    mixin_union = _union(registry.configs("mixin"), "mixin")
-    item = Annotated[mixin_union, BeforeValidator(_named_to_dict)]
-    members = []
-    for cfg in registry.configs("backbone"):
-        if "mixins" in cfg.model_fields:
-            cfg = create_model(
-                cfg.__name__,
-                __base__=cfg,
-                mixins=(
-                    list[item],
-                    Field(default_factory=list, description=cfg.model_fields["mixins"].description),
-                ),
-            )
-        members.append(cfg)
-    return members
-
-
 def build_pipeline_model(registry: Registry | None = None) -> type[BaseModel]:
     """The pipeline config model for the plugins in ``registry`` (default: the installed ones)."""
     registry = registry or get_registry()
@@ -120,8 +102,7 @@ def build_pipeline_model(registry: Registry | None = None) -> type[BaseModel]:
         )
     }
     for section, (kind, default, nullable) in PLUGIN_SECTIONS.items():
-        members = _backbone_members(registry) if kind == "backbone" else registry.configs(kind)
-        union = _union(members, kind)
+        union = _union(registry.configs(kind), kind)
         annotation = union | None if nullable else union
         fields[section] = (annotation, _default(kind, default, registry))
     gain_union = _union(registry.configs("gain"), "gain")
@@ -202,6 +183,10 @@ def _concrete(annotation: Any, value: Any) -> Any:
     """The model class an annotation resolves to for ``value`` (unions picked by ``type``)."""
     origin = typing.get_origin(annotation)
     if origin is Annotated:
+        for meta in typing.get_args(annotation)[1:]:
+            resolve = getattr(meta, "concrete_model", None)
+            if callable(resolve):  # a type that picks its model itself (a mixin entry)
+                return resolve(value)
         return _concrete(typing.get_args(annotation)[0], value)
     if origin in (Union, getattr(__import__("types"), "UnionType", Union)):
         for arg in typing.get_args(annotation):
@@ -226,7 +211,7 @@ def _field_model(model: Any, key: Any, value: Any) -> Any:
 
 def _item_model(model: Any, value: Any) -> Any:
     if typing.get_origin(model) is list:
-        return _concrete(typing.get_args(model)[0], _named_to_dict(value))
+        return _concrete(typing.get_args(model)[0], value)
     return None
 
 
@@ -276,6 +261,96 @@ def format_errors(error: ValidationError, layered: Layered, model: type[BaseMode
     return lines
 
 
+# ----------------------------------------------------------------------------- type changes
+
+
+def _default_type(path: Path_) -> str | None:
+    """The plugin a section at ``path`` gets when it names none (see :func:`fill_default_types`)."""
+    if len(path) == 1 and path[0] in PLUGIN_SECTIONS:
+        return PLUGIN_SECTIONS[path[0]][1]
+    if len(path) == 2 and path[0] == "gains":
+        return GAIN_SECTIONS.get(path[1])
+    if path == ("robot", "executor"):
+        return EXECUTOR_DEFAULT
+    return None
+
+
+def _locate(model: Any, data: Any, path: Path_) -> tuple[Any, Any]:
+    """The value at ``path`` in ``data`` and the model class it validates against (or None)."""
+    node = data
+    for key in path:
+        if not isinstance(node, dict) or key not in node:
+            return None, None
+        model = _field_model(model, key, node[key])
+        node = node[key]
+    return node, model
+
+
+def _is_model(model: Any) -> bool:
+    return isinstance(model, type) and issubclass(model, BaseModel)
+
+
+def _restore(
+    target: dict[str, Any],
+    carried: dict[str, Any],
+    model: Any,
+    path: Path_,
+    layered: Layered,
+    carried_sources: dict[Path_, Any],
+    keep_all: bool,
+    dropped: list[str],
+) -> None:
+    """Put the ``carried`` keys that ``model`` has (all of them with ``keep_all``) into
+    ``target`` where it does not set them itself; note the others in ``dropped``."""
+    fields = model.model_fields if _is_model(model) else None
+    for key, value in carried.items():
+        fpath = path + (key,)
+        if key == "type":
+            continue
+        if fields is not None and key not in fields and not keep_all:
+            dropped.append(".".join(str(p) for p in fpath))
+            continue
+        if key not in target:
+            target[key] = value
+            for p, src in carried_sources.items():
+                if p[: len(fpath)] == fpath:
+                    layered.sources[p] = src
+        elif isinstance(target[key], dict) and isinstance(value, dict):
+            sub = _field_model(model, key, target[key]) if fields is not None else None
+            same = keep_all and target[key].get("type") == value.get("type")
+            _restore(target[key], value, sub, fpath, layered, carried_sources, same, dropped)
+
+
+def restore_carried(layered: Layered, model: type[BaseModel]) -> None:
+    """Give every section whose ``type`` a layer changed the fields of its earlier layers that
+    the new plugin also has (its own values win); drop the rest with a warning naming them.
+
+    Changing a section to the type it already had by default (a section without ``type``
+    overlaid with ``type: <default>``) keeps every field, so misspelt ones are still reported.
+    """
+    for path in sorted(layered.carried, key=len):
+        entry = layered.carried[path]
+        node, section = _locate(model, layered.data, path)
+        if not isinstance(node, dict) or not _is_model(section):
+            continue  # the section is gone, or its new type is unknown (reported by validation)
+        new_type = node.get("type")
+        old_type = entry.from_type if entry.from_type is not None else _default_type(path)
+        dropped: list[str] = []
+        _restore(node, entry.data, section, path, layered, entry.sources, old_type == new_type, dropped)
+        if dropped:
+            where = f"{entry.changed_at}: " if entry.changed_at is not None else ""
+            log.warning(
+                "%s%s.type changed from %r to %r: dropped %s (not fields of %r)",
+                where,
+                ".".join(str(p) for p in path),
+                old_type,
+                new_type,
+                ", ".join(dropped),
+                new_type,
+            )
+    layered.carried.clear()
+
+
 # ----------------------------------------------------------------------------- entry points
 
 
@@ -288,8 +363,10 @@ def validate(layered: Layered, registry: Registry | None = None) -> BaseModel:
     """
     model = build_pipeline_model(registry)
     fill_default_types(layered.data)
+    restore_carried(layered, model)
+    fill_default_types(layered.data)
     try:
-        config = model.model_validate(layered.data)
+        config = model.model_validate(layered.data, context={"registry": registry or get_registry()})
     except ValidationError as e:
         raise ConfigError(format_errors(e, layered, model)) from None
     check_memory_budget(config, layered.source_of)

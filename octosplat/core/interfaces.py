@@ -267,6 +267,17 @@ class SplatBackbone(Component):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore from :meth:`state_dict`."""
 
+    @property
+    def mixin_names(self) -> list[str]:
+        """Registry names of the mixins composed with this backbone, in order (default: none)."""
+        return []
+
+    def export_ply(self, path: Any) -> Any:
+        """Write the map to ``path`` as a .ply and return the path written, or None when the
+        backbone has no .ply export (the default: nothing is written; the run folder then has
+        no ``gaussians.ply``). Gaussian backbones write a standard 3DGS .ply."""
+        return None
+
 
 # ----------------------------------------------------------------------------- gains, planner
 

@@ -149,7 +149,7 @@ class RunFolder:
         write_json(self.dir / "metrics.json", metrics)
         if rows:
             write_csv(self.dir / "timings.csv", rows)
-        if c.backbone is not None and config.output.gaussians_ply and hasattr(c.backbone, "export_ply"):
+        if c.backbone is not None and config.output.gaussians_ply:
             c.backbone.export_ply(self.dir / "gaussians.ply")
         write_point_cloud_ply(self.dir / "fruit_points.ply", ev.fruit_points)
         write_fruits_csv(self.dir / "fruits.csv", ev.phenotyping)
@@ -185,10 +185,8 @@ class RunFolder:
         runtime = {p: per_vp[p] for p in PHASES if p not in ("occupancy_mapping", "splat_mapping")}
         summary = {
             "scene": config.scene.type,
-            "backbone": "none (occupancy only)" if config.backbone is None else config.backbone.type,
-            "mixins": ", ".join(m.type for m in config.backbone.mixins)
-            if config.backbone is not None
-            else "-",
+            "backbone": "none (occupancy only)" if c.backbone is None else c.backbone.name,
+            "mixins": ", ".join(c.backbone.mixin_names) if c.backbone is not None else "-",
             "occupancy": f"{config.occupancy.type} @ {getattr(config.occupancy, 'resolution', '?')} m",
             "segmenter": config.segmenter.type,
             "viewpoints": loop.viewpoints,

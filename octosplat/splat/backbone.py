@@ -1,22 +1,18 @@
-"""The contract every splatting backbone builds on: shared config, the mapping loop, and the small
-interface the mixins (robust mapping, background pruning) are written against.
+"""The base every splatting backbone builds on: shared config and the mapping loop.
 
 A backbone subclasses :class:`GaussianBackbone` and supplies what differs between Gaussian
-models: its per-Gaussian fields, how pixels become Gaussians, a differentiable render, and its
-semantic representation. The base owns everything shared: keyframes, the mapping window, the
-loop, loss terms, pruning schedule, mixin hooks, NaN guards, rendering for the pipeline,
-checkpoints and PLY export. It never imports a backbone plugin.
+models: its per-Gaussian fields, how pixels become Gaussians, a differentiable render, its
+semantic representation and, where it has them, parameters that are not per Gaussian (a learned
+semantic decoder, :meth:`GaussianBackbone.extra_parameters`). The base owns everything shared:
+keyframes, the mapping window, the loop, loss terms, pruning schedule, mixin hooks, NaN guards,
+rendering for the pipeline, checkpoints and PLY export. It never imports a backbone plugin, nor
+the mixins: what a mixin may read and edit is :mod:`octosplat.splat.contract`, which both import.
 
-What a mixin may rely on (and nothing else):
-
-* ``semantic_probs()`` [N, C] and ``semantic_distance(label)`` [N] per Gaussian, and
-  ``class_labels()`` [N] (the class rule: likeliest class above ``class_rule.min_probability``,
-  else uncertain);
-* ``semantic_key`` (the store field with the semantics) and ``neutral_semantics(n)``;
-* ``remove_gaussians(mask)`` and ``store`` (a :class:`~octosplat.splat.store.GaussianStore`);
-* loss terms by name (``"color"``, ``"depth"``, ``"semantic"``) and their weights, masks and
-  pixel weights, handed to :meth:`BackboneMixin.configure_losses` every step;
-* new Gaussians before they are added (:class:`NewGaussians`), and pruning steps.
+Modules a backbone uses: :mod:`~octosplat.splat.store` (per-Gaussian fields and their Adam),
+:mod:`~octosplat.splat.keyframes` (keyframes, cameras, the mapping window),
+:mod:`~octosplat.splat.objective` (renders, targets, loss terms, the depth convention),
+:mod:`~octosplat.splat.rasterizer` (differentiable rendering, CPU or gsplat) and
+:mod:`~octosplat.splat.export` (the 3DGS .ply).
 """
 
 from __future__ import annotations
@@ -25,13 +21,13 @@ import abc
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch
-from pydantic import Field, SerializeAsAny, field_validator, model_validator
+from pydantic import Field, model_validator
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
@@ -43,17 +39,43 @@ from octosplat.core.interfaces import (
     SplatBackbone,
 )
 from octosplat.core.types import CameraIntrinsics, Frame, check_rigid
+from octosplat.splat.contract import (
+    RENDER_MIN_ALPHA,
+    BackboneMixin,
+    ClassProbabilities,
+    DepthConvention,
+    ExtraParameters,
+    LossTerm,
+    MappingTargets,
+    MixinConfig,
+    NewGaussians,
+    RenderedView,
+    build_mixins,
+    check_depth_convention,
+    expected_depth,
+    extra_parameter_list,
+)
 from octosplat.splat.keyframes import Camera, Keyframe, iteration_order, mapping_window
-from octosplat.splat.mixins import BackboneMixin, build_mixins, resolve_mixin_configs
-from octosplat.splat.objective import LossTerm, MappingTargets, RenderedView, total_loss
+from octosplat.splat.objective import total_loss
 from octosplat.splat.store import FieldSpec, GaussianStore
+
+__all__ = [
+    "RENDER_MIN_ALPHA",
+    "STATE_VERSION",
+    "BackboneConfig",
+    "GaussianBackbone",
+    "MappingStats",
+    "NewGaussians",
+]
 
 log = logging.getLogger(__name__)
 
-RENDER_MIN_ALPHA = 1e-3
-"""Below this silhouette a rendered pixel has no depth (``depth = sum w z / alpha`` above it)."""
-
 STATE_VERSION = 1
+
+EXTRA_ADAM_EPS = 1e-15
+"""Adam epsilon of the non-per-Gaussian parameters (that of the Gaussians' store)."""
+EXTRA_ADAM_BETAS = (0.9, 0.999)
+"""Adam betas of the non-per-Gaussian parameters (those of the Gaussians' store)."""
 
 
 # ----------------------------------------------------------------------------- config
@@ -150,15 +172,10 @@ class BackboneConfig(PluginConfig):
         default_factory=ClassRule, description="How class probabilities become a Gaussian's class."
     )
     debug: bool = Field(False, description="Check every parameter for NaN/inf after each step (slower).")
-    mixins: list[SerializeAsAny[PluginConfig]] = Field(
+    mixins: list[MixinConfig] = Field(
         default_factory=list,
         description="Mixins applied in order, e.g. [robust_mapping, background_pruning]; empty = vanilla.",
     )
-
-    @field_validator("mixins", mode="before")
-    @classmethod
-    def _resolve_mixins(cls, value: Any) -> Any:
-        return resolve_mixin_configs(value)
 
     @model_validator(mode="after")
     def _check_mixins(self) -> BackboneConfig:
@@ -168,35 +185,7 @@ class BackboneConfig(PluginConfig):
         return self
 
 
-# ----------------------------------------------------------------------------- contract types
-
-
-@dataclass
-class NewGaussians:
-    """Gaussians about to be added from the pixels of a keyframe, for mixins to edit.
-
-    Attributes:
-        rows: store field -> [M, ...] initial values (edit in place, keep the row count).
-        pixels: [M, 2] int64 (v, u) source pixel of each Gaussian at the mapping resolution.
-        labels: [M] int64 class id of the source pixel (-1 unlabelled).
-        confidence: [M] float32 segmentation confidence of the source pixel.
-        keyframe: index of the keyframe they come from.
-        keep: [M] bool; rows a mixin sets to False are not added.
-    """
-
-    rows: dict[str, Tensor]
-    pixels: Tensor
-    labels: Tensor
-    confidence: Tensor
-    keyframe: int
-    keep: Tensor = field(default=None)  # type: ignore[assignment]
-
-    def __post_init__(self) -> None:
-        if self.keep is None:
-            self.keep = torch.ones(len(self), dtype=torch.bool, device=self.labels.device)
-
-    def __len__(self) -> int:
-        return int(self.labels.shape[0])
+# ----------------------------------------------------------------------------- counters
 
 
 @dataclass
@@ -220,14 +209,23 @@ class GaussianBackbone(SplatBackbone):
     Subclasses implement :meth:`fields`, :meth:`initial_rows`, :meth:`render_view`,
     :meth:`semantic_target`, :meth:`semantic_probs`, :meth:`rendered_semantic_probs`,
     :meth:`neutral_semantics`, :meth:`standard_prune_mask` and :meth:`ply_fields`; they may
-    override :meth:`loss_terms`, :meth:`semantic_distance` and :meth:`rendered_depth`. The
-    store must have a ``means`` [N, 3] field (world centres, metres) and the field named by
-    ``semantic_key``.
+    override :meth:`loss_terms`, :meth:`semantic_distance`, :meth:`extra_parameters` and
+    :meth:`rendered_depth`, and declare :attr:`depth_convention`. The store must have a
+    ``means`` [N, 3] field (world centres, metres) and the field named by ``semantic_key``.
+    It implements :class:`~octosplat.splat.contract.MixinHost`, what the mixins may use.
     """
 
     Config: ClassVar[type[BackboneConfig]]
     semantic_key: ClassVar[str] = "semantics"
     """Store field that holds the per-Gaussian semantics (what a mixin initialises)."""
+    depth_convention: ClassVar[DepthConvention] = "accumulated"
+    """What ``RenderedView.depth`` of :meth:`render_view` holds: ``"accumulated"`` ``sum w z``
+    (SplaTAM, SGS-SLAM, GS3LAM) or ``"expected"`` ``sum w z / sum w`` (2DGS). The depth loss and
+    the densification depth test use it as it is; :meth:`rendered_depth` converts."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        check_depth_convention(cls.__qualname__, cls.depth_convention)
 
     def __init__(self, config: BackboneConfig, context: BuildContext | None = None) -> None:
         super().__init__(config, context)
@@ -246,6 +244,8 @@ class GaussianBackbone(SplatBackbone):
         self._order: list[int] = []
         self._targets: dict[int, MappingTargets] = {}
         self._view_iteration = 0
+        self._extra: dict[str, tuple[list[Tensor], float]] | None = None
+        self._extra_optimizer: torch.optim.Adam | None = None
         self.mixins: list[BackboneMixin] = build_mixins(config.mixins, self.context)
         for mixin in self.mixins:
             mixin.attach(self)
@@ -269,16 +269,17 @@ class GaussianBackbone(SplatBackbone):
         """[H, W, S] the keyframe's labels in the backbone's semantic encoding."""
 
     @abc.abstractmethod
-    def semantic_probs(self) -> Tensor:
-        """[N, C] class probabilities of every Gaussian (rows sum to 1)."""
+    def semantic_probs(self) -> ClassProbabilities:
+        """[N, C] class probabilities of every Gaussian (entries in [0, 1], rows sum to 1)."""
 
     @abc.abstractmethod
-    def rendered_semantic_probs(self, semantics: Tensor) -> Tensor:
+    def rendered_semantic_probs(self, semantics: Tensor) -> ClassProbabilities:
         """[H, W, C] class probabilities of a rendered semantic image [H, W, S]."""
 
     @abc.abstractmethod
     def neutral_semantics(self, n: int) -> Tensor:
-        """[n, ...] semantic field values that carry no class information."""
+        """[n, ...] values of the ``semantic_key`` field that carry no class information:
+        :meth:`semantic_probs` of such a Gaussian is uniform (1/C per class)."""
 
     @abc.abstractmethod
     def standard_prune_mask(self) -> Tensor:
@@ -289,13 +290,23 @@ class GaussianBackbone(SplatBackbone):
         """Arguments of :func:`octosplat.splat.export.write_gaussian_ply` for the current map."""
 
     def rendered_depth(self, view: RenderedView) -> Tensor:
-        """[H, W] z-depth in metres for :meth:`render`, 0 where nothing is rendered.
+        """[H, W] expected z-depth in metres for :meth:`render`, 0 where the silhouette is at
+        most :data:`RENDER_MIN_ALPHA` (:func:`~octosplat.splat.objective.expected_depth` of the
+        view in :attr:`depth_convention`)."""
+        return expected_depth(view, self.depth_convention)
 
-        Default: the accumulated depth divided by the silhouette where it exceeds
-        :data:`RENDER_MIN_ALPHA` (override when ``view.depth`` is already normalised).
+    def extra_parameters(self) -> ExtraParameters:
+        """Parameters that are not per Gaussian (e.g. a learned semantic decoder).
+
+        Returns:
+            name -> (an ``nn.Module`` or a list of leaf tensors, Adam learning rate). Default:
+            none. They are optimised with the Gaussians: zero-grad'ed, checked for finite
+            gradients and stepped by an Adam (the store's epsilon and betas) at every mapping
+            step, restarted with the Gaussians' when ``reset_optimizer_every_frame``, saved by
+            :meth:`state_dict` and restored in place by :meth:`load_state_dict`. Called once,
+            on first use (after the subclass's ``__init__``); return the same objects always.
         """
-        alpha = view.alpha
-        return torch.where(alpha > RENDER_MIN_ALPHA, view.depth / alpha.clamp(min=RENDER_MIN_ALPHA), 0.0)
+        return {}
 
     def semantic_distance(self, label: int) -> Tensor:
         """[N] distance in [0, 1] of each Gaussian's semantics to class ``label``.
@@ -344,6 +355,7 @@ class GaussianBackbone(SplatBackbone):
             self.scene_radius = float(keyframe.depth.max()) / self.config.pruning.scene_radius_depth_ratio
         if self.config.reset_optimizer_every_frame:
             self.store.reset_optimizer()
+            self._reset_extra_optimizer()
         self.keyframes.append(keyframe)
         added = self._add_gaussians(len(self.keyframes) - 1)
         self._window = mapping_window(self.keyframes, self.config.keyframe_window, self._rng)
@@ -408,6 +420,11 @@ class GaussianBackbone(SplatBackbone):
             alpha=view.alpha.clamp(0.0, 1.0).float().cpu().numpy(),
         )
 
+    @property
+    def mixin_names(self) -> list[str]:
+        """Registry names of the mixins, in the order they apply."""
+        return [m.name for m in self.mixins]
+
     def class_labels(self) -> Tensor:
         """[N] int64 class of every Gaussian: its likeliest class where that class's probability
         exceeds ``config.class_rule.min_probability``, else :data:`UNCERTAIN_CLASS` (-1)."""
@@ -430,7 +447,17 @@ class GaussianBackbone(SplatBackbone):
             for k in self.keyframes
             for t in (k.rgb, k.depth, k.labels, k.confidence)
         )
-        return {"gaussians": store["fields"], "adam": store["adam"], "keyframes": keyframes}
+        extra = sum(
+            p.numel() * p.element_size() for params, _ in self._extra_groups().values() for p in params
+        )
+        if self._extra_optimizer is not None:
+            extra += sum(
+                v.numel() * v.element_size()
+                for state in self._extra_optimizer.state.values()
+                for v in state.values()
+                if torch.is_tensor(v)
+            )
+        return {"gaussians": store["fields"], "adam": store["adam"], "keyframes": keyframes, "extra": extra}
 
     def remove_gaussians(self, mask: Tensor) -> int:
         """Remove the Gaussians where ``mask`` [N] is True; returns how many."""
@@ -449,39 +476,124 @@ class GaussianBackbone(SplatBackbone):
             self._targets[index] = targets
         return targets
 
-    def _mapping_step(self, index: int) -> dict[str, Tensor] | None:
-        """One render + loss + backward + Adam step on keyframe ``index``; the loss values
-        (detached scalars), or None when the step was skipped."""
-        if self.num_gaussians == 0:
-            return None
+    def mapping_loss(self, index: int) -> tuple[Tensor, dict[str, Tensor]]:
+        """The mapping loss of keyframe ``index`` as one step computes it: render, the
+        backbone's terms, every mixin's :meth:`~BackboneMixin.configure_losses`, the weighted sum.
+
+        Returns:
+            (total loss, {term name: detached unweighted value}); nothing is stepped.
+        """
         keyframe = self.keyframes[index]
         targets = self.mapping_targets(index)
         view = self.render_view(keyframe.camera)
         terms = self.loss_terms(targets)
         for mixin in self.mixins:
             mixin.configure_losses(self, terms, targets)
-        loss, values = total_loss(terms, view, targets)
+        return total_loss(terms, view, targets)
+
+    def _mapping_step(self, index: int) -> dict[str, Tensor] | None:
+        """One render + loss + backward + Adam step on keyframe ``index``; the loss values
+        (detached scalars), or None when the step was skipped."""
+        if self.num_gaussians == 0:
+            return None
+        keyframe = self.keyframes[index]
+        loss, values = self.mapping_loss(index)
         if not loss.requires_grad:
             return None
         if not bool(torch.isfinite(loss)):
             shown = {k: float(v) for k, v in values.items()}
             log.warning("non-finite mapping loss %s on keyframe %d; step skipped", shown, keyframe.frame_id)
-            self.store.zero_grad()
+            self.zero_grad()
             return None
         loss.backward()
-        if not self.store.gradients_finite():
+        if not self.gradients_finite():
             log.warning("non-finite gradients on keyframe %d; step skipped", keyframe.frame_id)
-            self.store.zero_grad()
+            self.zero_grad()
             return None
         self.store.step()
-        self.store.zero_grad()
+        if self._extra_optimizer is not None:
+            self._extra_optimizer.step()
+        self.zero_grad()
         values = {f"loss/{k}": v for k, v in values.items()}
         values["loss"] = loss.detach()
         return values
 
+    # ------------------------------------------------------------------ all trainable parameters
+    def trainable_parameters(self) -> dict[str, list[Tensor]]:
+        """Every optimised tensor by name: the store's trainable fields (one [N, ...] tensor
+        each) and the :meth:`extra_parameters` (``extra.<name>``: their tensors)."""
+        out = {name: [self.store[name]] for name in self.store.parameter_names}
+        out.update({f"extra.{name}": params for name, (params, _) in self._extra_groups().items()})
+        return out
+
+    def zero_grad(self) -> None:
+        """Drop the gradients of the Gaussians and of the extra parameters."""
+        self.store.zero_grad()
+        if self._extra_optimizer is not None:
+            self._extra_optimizer.zero_grad(set_to_none=True)
+
+    def gradients_finite(self) -> bool:
+        """Whether every existing gradient (Gaussians and extra parameters) is finite."""
+        if not self.store.gradients_finite():
+            return False
+        grads = [p.grad for params, _ in self._extra_groups().values() for p in params if p.grad is not None]
+        return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+
+    def _extra_groups(self) -> dict[str, tuple[list[Tensor], float]]:
+        """The validated :meth:`extra_parameters` (collected once) and their optimiser."""
+        if self._extra is None:
+            groups: dict[str, tuple[list[Tensor], float]] = {}
+            for name, entry in dict(self.extra_parameters()).items():
+                if not (isinstance(entry, tuple) and len(entry) == 2):
+                    raise ValidationError(
+                        f"{self.name}.extra_parameters.{name}",
+                        type(entry).__name__,
+                        "a (module or tensors, lr) pair",
+                    )
+                source, lr = entry
+                if not (isinstance(lr, (int, float)) and lr >= 0.0):
+                    raise ValidationError(
+                        f"{self.name}.extra_parameters.{name}.lr", lr, "a learning rate >= 0"
+                    )
+                params = extra_parameter_list(name, source)
+                if params:
+                    groups[name] = (params, float(lr))
+            self._extra = groups
+            self._extra_optimizer = self._new_extra_optimizer()
+        return self._extra
+
+    def _new_extra_optimizer(self, lrs: dict[str, float] | None = None) -> torch.optim.Adam | None:
+        groups = self._extra or {}
+        if not groups:
+            return None
+        fused = all(p.device.type in ("cpu", "cuda") for params, _ in groups.values() for p in params)
+        return torch.optim.Adam(
+            [
+                {"params": params, "lr": (lrs or {}).get(name, lr), "name": name}
+                for name, (params, lr) in groups.items()
+            ],
+            lr=0.0,
+            betas=EXTRA_ADAM_BETAS,
+            eps=EXTRA_ADAM_EPS,
+            fused=fused,
+        )
+
+    def _extra_lrs(self) -> dict[str, float]:
+        if self._extra_optimizer is None:
+            return {}
+        return {g["name"]: float(g["lr"]) for g in self._extra_optimizer.param_groups}
+
+    def _reset_extra_optimizer(self) -> None:
+        """Forget the extra parameters' Adam moments and step counts (learning rates kept)."""
+        if self._extra_groups():
+            self._extra_optimizer = self._new_extra_optimizer(self._extra_lrs())
+
     def check_finite(self) -> None:
-        """Raise FloatingPointError naming every field that holds NaN or inf."""
+        """Raise FloatingPointError naming every field (and extra parameter) that holds NaN or inf."""
         bad = self.store.nonfinite_fields()
+        for name, (params, _) in self._extra_groups().items():
+            if any(not bool(torch.isfinite(p).all()) for p in params):
+                bad.append(f"extra.{name}")
         if bad:
             raise FloatingPointError(f"{self.name}: non-finite values in {bad} after a mapping step")
 
@@ -509,7 +621,10 @@ class GaussianBackbone(SplatBackbone):
 
     def new_gaussian_mask(self, keyframe: Keyframe, targets: MappingTargets) -> Tensor:
         """[H, W] bool pixels of ``keyframe`` that get a new Gaussian: valid depth where the
-        silhouette is low or the map renders behind the measurement by more than the threshold."""
+        silhouette is low or the map renders behind the measurement by more than the threshold.
+
+        "Renders behind" compares ``view.depth`` in the backbone's :attr:`depth_convention`
+        with the measured depth, exactly as the depth loss term does."""
         mask = targets.valid_depth
         if self.num_gaussians == 0:
             return mask
@@ -554,7 +669,51 @@ class GaussianBackbone(SplatBackbone):
             "scene_radius": self.scene_radius,
             "stats": dict(vars(self.stats)),
             "mixins": {m.name: m.state_dict() for m in self.mixins},
+            "extra": self._extra_state_dict(),
         }
+
+    def _extra_state_dict(self) -> dict[str, Any]:
+        groups = self._extra_groups()
+        lrs = self._extra_lrs()
+        out: dict[str, Any] = {}
+        for name, (params, _) in groups.items():
+            adam = []
+            for p in params:
+                state = self._extra_optimizer.state.get(p, {}) if self._extra_optimizer is not None else {}
+                adam.append(
+                    {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in state.items()}
+                )
+            out[name] = {
+                "values": [p.detach().cpu().clone() for p in params],
+                "lr": lrs[name],
+                "adam": adam,
+            }
+        return out
+
+    def _load_extra_state_dict(self, state: dict[str, Any]) -> None:
+        groups = self._extra_groups()
+        if set(state) != set(groups):
+            raise ValidationError("state.extra", sorted(state), f"the extra parameters {sorted(groups)}")
+        for name, (params, _) in groups.items():
+            values = state[name]["values"]
+            shapes = [tuple(torch.as_tensor(v).shape) for v in values]
+            if shapes != [tuple(p.shape) for p in params]:
+                raise ValidationError(
+                    f"state.extra.{name}", f"shapes {shapes}", f"{[tuple(p.shape) for p in params]}"
+                )
+            with torch.no_grad():
+                for p, v in zip(params, values, strict=True):
+                    p.copy_(torch.as_tensor(v).to(device=p.device, dtype=p.dtype))
+        self._extra_optimizer = self._new_extra_optimizer({n: float(state[n]["lr"]) for n in groups})
+        for name, (params, _) in groups.items():
+            for p, saved in zip(params, state[name]["adam"], strict=True):
+                if saved:
+                    self._extra_optimizer.state[p] = {
+                        k: torch.as_tensor(v).to(p.device).clone()
+                        if isinstance(v, (Tensor, np.ndarray))
+                        else v
+                        for k, v in saved.items()
+                    }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a map saved by :meth:`state_dict`; mapping then continues identically.
@@ -578,11 +737,13 @@ class GaussianBackbone(SplatBackbone):
         radius = state["scene_radius"]
         self.scene_radius = None if radius is None else float(radius)
         self.stats = MappingStats(**{k: int(v) for k, v in state["stats"].items()})
+        self._load_extra_state_dict(state.get("extra", {}))
         for mixin in self.mixins:
             mixin.load_state_dict(state.get("mixins", {}).get(mixin.name, {}))
 
     def export_ply(self, path: str | Path) -> Path:
-        """Write the Gaussians as a standard 3DGS .ply (see :mod:`octosplat.splat.export`)."""
+        """Write the Gaussians as a standard 3DGS .ply of :meth:`ply_fields` (see
+        :mod:`octosplat.splat.export`); returns the path written."""
         from octosplat.splat.export import write_gaussian_ply
 
         return write_gaussian_ply(path, **self.ply_fields())

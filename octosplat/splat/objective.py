@@ -3,13 +3,27 @@
 Defines what one mapping step compares: the differentiable render of a keyframe
 (:class:`RenderedView`), the keyframe's targets (:class:`MappingTargets`) and the terms
 (:class:`LossTerm`). It holds no backbone logic; backbones build the terms, mixins edit them.
+
+Depth convention. ``RenderedView.depth`` is the depth the backbone *supervises*, in one of two
+conventions the backbone declares (``GaussianBackbone.depth_convention``):
+
+* ``"accumulated"``: ``sum_i w_i z_i`` over the Gaussians blended at a pixel (gsplat's ``"D"``;
+  SplaTAM, SGS-SLAM and GS3LAM). It is biased low where the silhouette ``alpha = sum_i w_i``
+  is below 1, which is what pulls the silhouette up at observed pixels.
+* ``"expected"``: ``sum_i w_i z_i / sum_i w_i`` (gsplat's ``"ED"``; 2DGS's default).
+
+Both the depth loss term and the densification depth test compare ``RenderedView.depth`` with
+the measured depth as it is, so they always agree with each other; only :func:`expected_depth`
+(what the pipeline renders and evaluates) converts to the expected depth.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
+import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
@@ -18,6 +32,13 @@ from octosplat.splat import losses
 LossFn = Callable[[Tensor, Tensor, "Tensor | None", "Tensor | None"], Tensor]
 """A custom term: ``fn(pred, target, mask, pixel_weight) -> scalar``."""
 
+DepthConvention = Literal["accumulated", "expected"]
+"""What ``RenderedView.depth`` holds: ``sum w z`` ("accumulated") or ``sum w z / sum w`` ("expected")."""
+DEPTH_CONVENTIONS: tuple[str, ...] = get_args(DepthConvention)
+
+RENDER_MIN_ALPHA = 1e-3
+"""Below this silhouette a rendered pixel has no depth (:func:`expected_depth` is 0 there)."""
+
 
 @dataclass
 class RenderedView:
@@ -25,7 +46,9 @@ class RenderedView:
 
     Attributes:
         rgb: [H, W, 3] colour (black background, not clamped).
-        depth: [H, W] the depth the backbone supervises (SGS: accumulated ``sum w z``), metres.
+        depth: [H, W] the depth the backbone supervises, metres, in the backbone's
+            :data:`DepthConvention` (SGS: accumulated ``sum w z``); the depth loss and the
+            densification depth test both read it as it is.
         alpha: [H, W] silhouette ``sum w``.
         semantics: [H, W, S] rendered semantic channels in the backbone's own encoding.
         extras: backbone-specific renders (normals, logits, ...), by name.
@@ -45,6 +68,25 @@ class RenderedView:
             return self.extras[key]
         except KeyError:
             raise KeyError(f"the render has no {key!r}; extras: {sorted(self.extras)}") from None
+
+
+def expected_depth(view: RenderedView, convention: DepthConvention) -> Tensor:
+    """[H, W] expected z-depth of ``view`` in metres, 0 where the silhouette is at most
+    :data:`RENDER_MIN_ALPHA` (nothing rendered).
+
+    Args:
+        view: the render.
+        convention: what ``view.depth`` holds (see the module docstring).
+
+    Raises:
+        ValidationError: for an unknown convention.
+    """
+    alpha = view.alpha
+    if convention == "accumulated":
+        return torch.where(alpha > RENDER_MIN_ALPHA, view.depth / alpha.clamp(min=RENDER_MIN_ALPHA), 0.0)
+    if convention == "expected":
+        return torch.where(alpha > RENDER_MIN_ALPHA, view.depth, 0.0)
+    raise ValidationError("depth_convention", convention, f"one of {list(DEPTH_CONVENTIONS)}")
 
 
 @dataclass

@@ -13,7 +13,8 @@ Model (SplaTAM / SGS-SLAM, as the paper uses it):
 * fields ``means`` [N, 3], ``colors`` [N, 3] and ``semantics`` [N, 3] (free floats, rendered
   as they are), ``logit_opacities`` [N], ``log_scales`` [N, 1]; no rotation (a sphere has
   none); buffers ``birth_frame`` (source frame id) and ``source_label`` (source pixel class);
-* depth is supervised as rendered, ``sum w z`` (not normalised, as SplaTAM);
+* depth is supervised as rendered, ``sum w z`` (not normalised, as SplaTAM): the
+  ``"accumulated"`` depth convention, used alike by the depth loss and the densification test;
 * standard pruning removes Gaussians with opacity < 0.005 or radius > 0.1 x scene radius.
 """
 
@@ -28,8 +29,8 @@ from torch import Tensor
 
 from octosplat.core.interfaces import PluginConfig
 from octosplat.splat.backbone import BackboneConfig, GaussianBackbone
+from octosplat.splat.contract import MappingTargets, RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
-from octosplat.splat.objective import MappingTargets, RenderedView
 from octosplat.splat.rasterizer import rasterize
 from octosplat.splat.semantics import DEFAULT_ENCODING, SemanticColorEncoding
 from octosplat.splat.store import FieldSpec
@@ -59,6 +60,7 @@ class SGSBackbone(GaussianBackbone):
     name = "sgs"
     Config = SGSConfig
     semantic_key = "semantics"
+    depth_convention = "accumulated"
     encoding: SemanticColorEncoding = DEFAULT_ENCODING
 
     def fields(self) -> dict[str, FieldSpec]:
