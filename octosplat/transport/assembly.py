@@ -172,7 +172,7 @@ def joint_trajectory_cdr(joints: Any, names: list[str], seconds: float) -> bytes
     """CDR bytes of a one-point ``trajectory_msgs/JointTrajectory`` reaching ``joints`` in ``seconds``."""
     import numpy as np
 
-    q = np.asarray(joints, dtype=np.float64).reshape(-1)
+    q = np.ascontiguousarray(joints, dtype=np.float64).reshape(-1)
     if len(q) != len(names) or not np.all(np.isfinite(q)):
         raise ValidationError("joint_goal", q.tolist(), f"{len(names)} finite joint positions")
     ts = typestore()
