@@ -690,17 +690,21 @@ class GaussianBackbone(SplatBackbone):
             }
         return out
 
-    def _load_extra_state_dict(self, state: dict[str, Any]) -> None:
+    def _check_extra_state_dict(self, state: dict[str, Any]) -> None:
         groups = self._extra_groups()
         if set(state) != set(groups):
             raise ValidationError("state.extra", sorted(state), f"the extra parameters {sorted(groups)}")
         for name, (params, _) in groups.items():
-            values = state[name]["values"]
-            shapes = [tuple(torch.as_tensor(v).shape) for v in values]
+            shapes = [tuple(torch.as_tensor(v).shape) for v in state[name]["values"]]
             if shapes != [tuple(p.shape) for p in params]:
                 raise ValidationError(
                     f"state.extra.{name}", f"shapes {shapes}", f"{[tuple(p.shape) for p in params]}"
                 )
+
+    def _load_extra_state_dict(self, state: dict[str, Any]) -> None:
+        groups = self._extra_groups()
+        for name, (params, _) in groups.items():
+            values = state[name]["values"]
             with torch.no_grad():
                 for p, v in zip(params, values, strict=True):
                     p.copy_(torch.as_tensor(v).to(device=p.device, dtype=p.dtype))
@@ -719,7 +723,8 @@ class GaussianBackbone(SplatBackbone):
         """Restore a map saved by :meth:`state_dict`; mapping then continues identically.
 
         Raises:
-            ValidationError: when the state comes from another backbone or version.
+            ValidationError: when the state comes from another backbone or version, or its
+                extra parameters do not match :meth:`extra_parameters` (nothing is changed).
         """
         if state.get("backbone") != self.name or state.get("version") != STATE_VERSION:
             raise ValidationError(
@@ -727,6 +732,7 @@ class GaussianBackbone(SplatBackbone):
                 f"backbone {state.get('backbone')!r} v{state.get('version')}",
                 f"a {self.name!r} state of version {STATE_VERSION}",
             )
+        self._check_extra_state_dict(state.get("extra", {}))
         self.store.load_state_dict(state["store"])
         self.keyframes = [Keyframe.from_state_dict(k) for k in state["keyframes"]]
         self._rng.bit_generator.state = state["rng"]
