@@ -2,14 +2,17 @@
 
 Subscribes to the camera topics as raw CDR (``raw=True``), so frames are assembled and decoded
 exactly as over Zenoh (:mod:`octosplat.transport.assembly`), and publishes joint goals as
-``trajectory_msgs/msg/JointTrajectory``. rclpy is imported only when this transport is built;
-without it the build fails with a message saying how to get it.
+``trajectory_msgs/msg/JointTrajectory``, base goals as ``geometry_msgs/msg/PoseStamped`` and the
+status, fruit table and fruit points of :mod:`octosplat.transport.products`. rclpy is imported
+only when this transport is built; without it the build fails with a message saying how to get it.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
+import time
 from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal
 
@@ -19,7 +22,13 @@ from pydantic import Field
 from octosplat.core.errors import PluginError
 from octosplat.core.interfaces import BuildContext, Transport
 from octosplat.core.types import Frame
-from octosplat.transport.assembly import ROLES, CameraStreamConfig, FrameAssembler, joint_trajectory_cdr
+from octosplat.transport.assembly import (
+    ROLES,
+    CameraStreamConfig,
+    FrameAssembler,
+    base_goal_cdr,
+    joint_trajectory_cdr,
+)
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +85,8 @@ class Ros2Transport(Transport):
                 )
         self._traj_type = get_message("trajectory_msgs/msg/JointTrajectory")
         self._goal_pub = self.node.create_publisher(self._traj_type, cfg.joint_goal_topic, 10)
+        self._get_message = get_message
+        self._publishers: dict[str, tuple[Any, Any]] = {}
         self._executor = SingleThreadedExecutor(context=self._ctx)
         self._executor.add_node(self.node)
         self._thread = threading.Thread(target=self._executor.spin, name="octosplat-ros2", daemon=True)
@@ -102,6 +113,44 @@ class Ros2Transport(Transport):
 
         raw = joint_trajectory_cdr(joints, list(names), seconds)
         self._goal_pub.publish(deserialize_message(raw, self._traj_type))
+
+    def _publish_cdr(self, topic: str, msgtype: str, raw: bytes) -> None:
+        """Publish CDR bytes of ``msgtype`` on ``topic`` (publisher created on first use)."""
+        from rclpy.serialization import deserialize_message
+
+        if topic not in self._publishers:
+            cls = self._get_message(msgtype)
+            self._publishers[topic] = (cls, self.node.create_publisher(cls, topic, 10))
+        cls, pub = self._publishers[topic]
+        pub.publish(deserialize_message(raw, cls))
+
+    def send_base_goal(self, T_world_base: np.ndarray) -> None:
+        """Publish the mobile base's goal ``T_world_base`` [4, 4] (world) on ``base_goal_topic``."""
+        topic = self.config.base_goal_topic
+        if topic:
+            raw = base_goal_cdr(T_world_base, self.config.topics.world_frame, time.time_ns())
+            self._publish_cdr(topic, "geometry_msgs/msg/PoseStamped", raw)
+
+    def publish_status(self, status: dict[str, Any]) -> None:
+        """Publish ``status`` (JSON-serialisable, with a ``state``) on ``status_topic``."""
+        from octosplat.transport.products import STRING, cdr, string_msg
+
+        if self.config.status_topic:
+            self._publish_cdr(self.config.status_topic, STRING, cdr(string_msg(json.dumps(status))))
+
+    def publish_products(
+        self, fruit_rows: list[dict], fruit_points: np.ndarray, status: dict[str, Any]
+    ) -> None:
+        """Publish the fruit table, the fruit points [N, 3] (world, metres) and ``status``."""
+        from octosplat.transport import products as p
+
+        cfg = self.config
+        if cfg.fruits_topic:
+            self._publish_cdr(cfg.fruits_topic, p.STRING, p.cdr(p.string_msg(p.fruit_table_json(fruit_rows))))
+        if cfg.fruit_points_topic:
+            msg = p.point_cloud2_msg(fruit_points, time.time_ns(), cfg.topics.world_frame)
+            self._publish_cdr(cfg.fruit_points_topic, p.POINT_CLOUD2, p.cdr(msg))
+        self.publish_status(status)
 
     def close(self) -> None:
         """Stop spinning, destroy the node and shut this transport's ROS context down."""
