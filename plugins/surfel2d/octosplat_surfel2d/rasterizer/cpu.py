@@ -78,7 +78,11 @@ def _grad(g: Tensor | None, like: Tensor) -> Tensor:
 
 
 class _Project(torch.autograd.Function):
-    """(means, quats, scales) -> (transmats [N, 9], means2d, normals, depths, boxes)."""
+    """(means, quats, scales) -> (transmats [N, 9], means2d, normals, depths, boxes).
+
+    The kernel's transmats map to pixel coordinates relative to the principal point
+    (``diag(fx, fy, 1) [s_u t_u, s_v t_v, p]``), the reference's ``K' [...]`` less its cx, cy terms.
+    """
 
     @staticmethod
     def forward(  # type: ignore[override]
@@ -136,17 +140,18 @@ class _Composite(torch.autograd.Function):
         boxes: Tensor,
         width: int,
         height: int,
+        principal_point: tuple[float, float],
         near: float,
     ) -> tuple[Tensor, ...]:
         bh = band_height(height)
+        cx, cy = principal_point
         outs = kernel().composite_forward(
-            transmats, means2d, normals, depths, opacities, features, boxes, width, height, bh, near,
+            transmats, means2d, normals, depths, opacities, features, boxes, width, height, bh, cx, cy, near,
             KERNEL_CONSTANTS,
         )  # fmt: skip
         feats, norm_img, depth, depth2, alpha, final_T, last_rank, *bins = outs
         ctx.save_for_backward(*bins, feats, norm_img, depth, depth2, final_T, last_rank)
-        ctx.size = (means2d.shape[0], width, height, bh, near)
-        ctx.mark_non_differentiable()
+        ctx.size = (means2d.shape[0], width, height, bh, cx, cy, near)
         return feats, norm_img, depth, depth2, alpha
 
     @staticmethod
@@ -165,7 +170,7 @@ class _Composite(torch.autograd.Function):
             KERNEL_CONSTANTS,
         )
         v_T, v_m2, v_norm, v_o, v_feat = grads
-        return v_T, v_m2, v_norm, None, v_o, v_feat, None, None, None, None
+        return v_T, v_m2, v_norm, None, v_o, v_feat, None, None, None, None, None
 
 
 def rasterize_cpu(inp: SurfelInputs) -> SurfelOutput:
@@ -182,8 +187,9 @@ def rasterize_cpu(inp: SurfelInputs) -> SurfelOutput:
         means, quats, scales, opac, _f32(inp.viewmat), _f32(inp.K), inp.width, inp.height, inp.near, inp.far
     )
     feats, norm_img, depth, depth2, alpha = _Composite.apply(
-        T, means2d, normals, depths, opac, _f32(inp.features), boxes, inp.width, inp.height, inp.near
-    )
+        T, means2d, normals, depths, opac, _f32(inp.features), boxes, inp.width, inp.height,
+        (float(inp.K[0, 2]), float(inp.K[1, 2])), inp.near,
+    )  # fmt: skip
     distortion = torch.clamp(alpha * depth2 - depth * depth, min=0.0)
     meta = {
         "num_visible": int((boxes[:, 0] <= boxes[:, 1]).sum()),

@@ -2,8 +2,11 @@
 // their analytic backward. Portable C++17 + OpenMP; vectorised by the compiler (GCC/Clang vector
 // extension, eight lanes), no intrinsics. Loaded by octosplat_surfel2d.rasterizer.cpu.
 //
-// Projection (one surfel per iteration): ray transform T = K' [s_u t_u, s_v t_v, p] (camera frame),
-// projected centre, camera-facing normal and a screen box from the dual conic of the cutoff disk.
+// Projection (one surfel per iteration): ray transform T = diag(fx, fy, 1) [s_u t_u, s_v t_v, p]
+// (camera frame), projected centre, camera-facing normal and a screen box from the dual conic of
+// the cutoff disk. The kernel's T maps to pixel coordinates relative to the principal point
+// (x - cx, y - cy): the same planes as the reference's K' [...], without float32 cancellation of
+// the cx z and cy z terms.
 // Compositing: visible surfels radix-sorted once by centre depth, binned into bands of image rows;
 // one thread owns a band at a time and splats its surfels in depth order over their boxes, eight
 // pixels at a time: per pixel the ray-splat hit (cross product of the pixel's two homogeneous
@@ -102,7 +105,7 @@ struct SurfelCam {
 };
 
 inline SurfelCam surfel_in_camera(const float* m, const float* q, const float* s, const float* V,
-                                  float fx, float fy, float cx, float cy) {
+                                  float fx, float fy) {
   SurfelCam c;
   c.qnorm = std::sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
   const float inv = c.qnorm > 0.f ? 1.f / c.qnorm : 0.f;
@@ -116,8 +119,8 @@ inline SurfelCam surfel_in_camera(const float* m, const float* q, const float* s
   float M[9];  // rows i: (s_u t_u[i], s_v t_v[i], pc[i])
   for (int i = 0; i < 3; ++i) M[3 * i] = s[0] * c.Rc[3 * i], M[3 * i + 1] = s[1] * c.Rc[3 * i + 1], M[3 * i + 2] = c.pc[i];
   for (int j = 0; j < 3; ++j) {
-    c.T[j] = fx * M[j] + cx * M[6 + j];
-    c.T[3 + j] = fy * M[3 + j] + cy * M[6 + j];
+    c.T[j] = fx * M[j];  // relative to the principal point (see the top of the file)
+    c.T[3 + j] = fy * M[3 + j];
     c.T[6 + j] = M[6 + j];
   }
   const float facing = c.Rc[2] * c.pc[0] + c.Rc[5] * c.pc[1] + c.Rc[8] * c.pc[2];
@@ -126,10 +129,14 @@ inline SurfelCam surfel_in_camera(const float* m, const float* q, const float* s
 }
 
 // Inclusive pixel box of a surfel (see reference.screen_boxes: the same rule, in double).
-inline void screen_box(const float* Tf, double mx, double my, double o, int64_t W, int64_t H, double near,
-                       const Constants& k, int32_t* box) {
-  double T[9];
-  for (int i = 0; i < 9; ++i) T[i] = Tf[i];
+inline void screen_box(const float* Tf, double cx, double cy, double mx, double my, double o, int64_t W,
+                       int64_t H, double near, const Constants& k, int32_t* box) {
+  double T[9];  // K' [s_u t_u, s_v t_v, p]: absolute pixel coordinates
+  for (int j = 0; j < 3; ++j) {
+    T[j] = double(Tf[j]) + cx * Tf[6 + j];
+    T[3 + j] = double(Tf[3 + j]) + cy * Tf[6 + j];
+    T[6 + j] = Tf[6 + j];
+  }
   const double r2 = 2.0 * std::log(std::max(o, static_cast<double>(k.alpha_threshold)) / k.alpha_threshold);
   const double ww = T[6] * T[6] + T[7] * T[7];
   double xlo = -1e9, xhi = 1e9, ylo = -1e9, yhi = 1e9;
@@ -182,7 +189,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
   for (int64_t i = 0; i < n; ++i) {
     int32_t* box = pb + 4 * i;
     box[0] = 0, box[1] = -1, box[2] = 0, box[3] = -1;
-    const SurfelCam c = surfel_in_camera(pm + 3 * i, pq + 4 * i, ps + 2 * i, V, fx, fy, cx, cy);
+    const SurfelCam c = surfel_in_camera(pm + 3 * i, pq + 4 * i, ps + 2 * i, V, fx, fy);
     const float z = c.pc[2];
     pd[i] = z;
     if (!(c.qnorm > 0.f) || !(z >= near && z <= far) || !(po[i] >= k.alpha_threshold)) continue;
@@ -190,10 +197,10 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
     for (int j = 0; j < 9; ++j) finite = finite && std::isfinite(c.T[j]);
     if (!finite) continue;
     for (int j = 0; j < 9; ++j) pT[9 * i + j] = c.T[j];
-    const float mx = c.T[2] / c.T[8], my = c.T[5] / c.T[8];
+    const float mx = c.T[2] / c.T[8] + cx, my = c.T[5] / c.T[8] + cy;
     p2[2 * i] = mx, p2[2 * i + 1] = my;
     for (int j = 0; j < 3; ++j) pn[3 * i + j] = c.sign * c.Rc[3 * j + 2];
-    screen_box(c.T, mx, my, po[i], width, height, near, k, box);
+    screen_box(c.T, cx, cy, mx, my, po[i], width, height, near, k, box);
     if (box[0] > box[1] || box[2] > box[3]) box[0] = 0, box[1] = -1, box[2] = 0, box[3] = -1;
   }
   return {transmats, means2d, normals, depths, boxes};
@@ -212,7 +219,7 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
   const float* ps = scales.data_ptr<float>();
   const float* V = viewmat.data_ptr<float>();
   const float* pk = K.data_ptr<float>();
-  const float fx = pk[0], cx = pk[2], fy = pk[4], cy = pk[5];
+  const float fx = pk[0], fy = pk[4];
   const int32_t* pb = boxes.data_ptr<int32_t>();
   const float* gT = v_transmats.data_ptr<float>();
   const float* g2 = v_means2d.data_ptr<float>();
@@ -224,14 +231,14 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
   for (int64_t i = 0; i < n; ++i) {
     if (pb[4 * i] > pb[4 * i + 1]) continue;  // culled: no gradient
     const float* s = ps + 2 * i;
-    const SurfelCam c = surfel_in_camera(pm + 3 * i, pq + 4 * i, s, V, fx, fy, cx, cy);
+    const SurfelCam c = surfel_in_camera(pm + 3 * i, pq + 4 * i, s, V, fx, fy);
     const float* vT = gT + 9 * i;
-    // T = K' M: rows T_u = fx M_0 + cx M_2, T_v = fy M_1 + cy M_2, T_w = M_2.
+    // T = diag(fx, fy, 1) M: rows T_u = fx M_0, T_v = fy M_1, T_w = M_2.
     float vM[9];
     for (int j = 0; j < 3; ++j) {
       vM[j] = fx * vT[j];
       vM[3 + j] = fy * vT[3 + j];
-      vM[6 + j] = cx * vT[j] + cy * vT[3 + j] + vT[6 + j];
+      vM[6 + j] = vT[6 + j];
     }
     // M columns: s_u t_u, s_v t_v, pc; means2d = (fx x / z + cx, fy y / z + cy).
     const float z = c.pc[2], iz = 1.f / z;
@@ -325,13 +332,14 @@ const v8i kLaneIds = {0, 1, 2, 3, 4, 5, 6, 7};
 
 // One box row of a surfel: the pixel's y-plane l = py T_w - T_v and the hit's coefficients
 // h(px) = px (T_w x l) - (T_u x l), the cross product of the x-plane px T_w - T_u with l.
+// py is relative to the principal point (the frame of the kernel's T); dy is in pixels.
 struct Row {
   float py, dy, l[3], A[3], B[3];
 };
-inline Row make_row(const Surfel& g, int32_t y) {
+inline Row make_row(const Surfel& g, int32_t y, float cy) {
   Row r;
-  r.py = static_cast<float>(y) + 0.5f;
-  r.dy = g.cy - r.py;
+  r.py = (static_cast<float>(y) + 0.5f) - cy;
+  r.dy = g.cy - (static_cast<float>(y) + 0.5f);
   const float* Tu = g.T;
   const float* Tv = g.T + 3;
   const float* Tw = g.T + 6;
@@ -347,15 +355,16 @@ struct Chunk {
   v8f px, dx, inv, u, v, z, G, oG, alpha;
   v8i disk, ok;  // ok: in the box, in front of the near plane and above the alpha threshold
 };
-inline Chunk eval_chunk(const Surfel& g, const Row& r, int32_t x, float near, const Constants& k) {
+inline Chunk eval_chunk(const Surfel& g, const Row& r, int32_t x, float cx, float near, const Constants& k) {
   Chunk c;
-  c.px = (static_cast<float>(x) + 0.5f) + kLaneOffsets;
+  const v8f pix = (static_cast<float>(x) + 0.5f) + kLaneOffsets;
+  c.px = pix - cx;  // relative to the principal point
   const v8f h0 = c.px * r.A[0] - r.B[0], h1 = c.px * r.A[1] - r.B[1], h2 = c.px * r.A[2] - r.B[2];
   c.inv = 1.0f / h2;  // inf where the ray is parallel to the disk: rho3d is then inf or NaN
   c.u = h0 * c.inv;
   c.v = h1 * c.inv;
   const v8f rho3 = c.u * c.u + c.v * c.v;
-  c.dx = g.cx - c.px;
+  c.dx = g.cx - pix;
   const v8f rho2 = k.filter_inv_square * (c.dx * c.dx + r.dy * r.dy);
   c.disk = rho3 <= rho2;
   const v8f rho = c.disk ? rho3 : rho2;
@@ -371,7 +380,8 @@ inline Chunk eval_chunk(const Surfel& g, const Row& r, int32_t x, float near, co
 // Composites the band's surfels (depth order) into st.T (negated once a pixel is done), st.acc
 // (np planes: normal, features, z, z^2) and st.last (rank of the last contributing surfel).
 void forward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t* band_start, const int32_t* band_items,
-                  int64_t band, int64_t W, int64_t H, int64_t BH, float near, const Constants& k, BandState& st) {
+                  int64_t band, int64_t W, int64_t H, int64_t BH, float cx, float cy, float near, const Constants& k,
+                  BandState& st) {
   const int32_t by0 = static_cast<int32_t>(band * BH);
   const int32_t by1 = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - 1;
   const int64_t Wp = W + kLanes, npix = (by1 - by0 + 1) * Wp, np = nk + 2;
@@ -390,12 +400,12 @@ void forward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t* 
     const v8i rank = splat8i(s);
     v8i ndone = splat8i(0);
     for (int32_t y = ylo; y <= yhi; ++y) {
-      const Row r = make_row(g, y);
+      const Row r = make_row(g, y, cy);
       for (int32_t x = g.x0; x <= g.x1; x += kLanes) {
         const int64_t off = (y - by0) * Wp + x;
         float* Tr = st.T.data() + off;
         int32_t* lr = st.last.data() + off;
-        const Chunk c = eval_chunk(g, r, x, near, k);
+        const Chunk c = eval_chunk(g, r, x, cx, near, k);
         const v8f Tp = load8(Tr);
         const v8i ok = c.ok & (Tp > zero);
         const v8f nT = Tp * (1.0f - c.alpha);
@@ -426,7 +436,8 @@ constexpr int64_t kSlotHead = 12;
 // Replays forward_band front to back and writes each surfel's gradient for this band to its slot.
 void backward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t* band_start,
                    const int32_t* band_items, const int32_t* slot_start, int64_t band, int64_t W, int64_t BH,
-                   int32_t rows, int32_t max_last, float near, const Constants& k, BandState& st, float* slots) {
+                   int32_t rows, int32_t max_last, float cx, float cy, float near, const Constants& k, BandState& st,
+                   float* slots) {
   const int32_t by0 = static_cast<int32_t>(band * BH), by1 = by0 + rows - 1;
   const int64_t Wp = W + kLanes, npix = rows * Wp, ng = kSlotHead + nk;
   const v8f zero = splat8(0.0f), one = splat8(1.0f), amax = splat8(k.max_alpha);
@@ -447,12 +458,12 @@ void backward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t*
     for (int j = 0; j < 9; ++j) vT[j] = zero;
     std::fill(vf, vf + nk, zero);
     for (int32_t y = ylo; y <= yhi; ++y) {
-      const Row r = make_row(g, y);
+      const Row r = make_row(g, y, cy);
       for (int32_t x = g.x0; x <= g.x1; x += kLanes) {
         const int64_t off = (y - by0) * Wp + x;
         float* Tr = st.T.data() + off;
         float* ar = st.acc.data() + off;
-        const Chunk c = eval_chunk(g, r, x, near, k);
+        const Chunk c = eval_chunk(g, r, x, cx, near, k);
         const v8i ok = c.ok & (rank <= load8(st.last.data() + off));
         const v8f Tp = load8(Tr);
         const v8f alpha = ok ? c.alpha : zero;
@@ -527,7 +538,7 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& transmats, const at:
                                           const at::Tensor& normals, const at::Tensor& depths,
                                           const at::Tensor& opacities, const at::Tensor& features,
                                           const at::Tensor& boxes, int64_t width, int64_t height, int64_t band_height,
-                                          double near, const std::vector<double>& constants) {
+                                          double cx, double cy, double near, const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
   const int64_t n = means2d.size(0), d = features.size(1), W = width, H = height, BH = band_height;
   const int64_t nb = (H + BH - 1) / BH, nk = d + 3;
@@ -603,7 +614,7 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& transmats, const at:
   float* oa = out_alpha.data_ptr<float>();
   float* ot = final_T.data_ptr<float>();
   int32_t* ol = last_rank.data_ptr<int32_t>();
-  const float nearf = static_cast<float>(near);
+  const float nearf = static_cast<float>(near), cxf = static_cast<float>(cx), cyf = static_cast<float>(cy);
   const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
 #pragma omp parallel if (pbs[nb] >= kParallelMin / 4)
   {
@@ -611,7 +622,7 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& transmats, const at:
 #pragma omp for schedule(dynamic, 1)
     for (int64_t bi = 0; bi < nb; ++bi) {
       const int64_t band = band_order[bi];
-      forward_band(sp, ch, nk, pbs, pbi, band, W, H, BH, nearf, k, st);
+      forward_band(sp, ch, nk, pbs, pbi, band, W, H, BH, cxf, cyf, nearf, k, st);
       const int32_t by0 = static_cast<int32_t>(band * BH);
       const int32_t rows = static_cast<int32_t>(std::min(H, (band + 1) * BH)) - by0;
       const int64_t Wp = W + kLanes, npix = rows * Wp;
@@ -640,7 +651,7 @@ std::vector<at::Tensor> composite_backward(
     const at::Tensor& out_normals, const at::Tensor& out_depth, const at::Tensor& out_depth2,
     const at::Tensor& final_T, const at::Tensor& last_rank, const at::Tensor& v_features,
     const at::Tensor& v_normals, const at::Tensor& v_depth, const at::Tensor& v_depth2, const at::Tensor& v_alpha,
-    int64_t num_surfels, int64_t width, int64_t height, int64_t band_height, double near,
+    int64_t num_surfels, int64_t width, int64_t height, int64_t band_height, double cx, double cy, double near,
     const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
   const int64_t n = num_surfels, nk = channels.size(1), d = nk - 3, W = width, H = height, np = nk + 2;
@@ -666,7 +677,7 @@ std::vector<at::Tensor> composite_backward(
   const float* gvd = v_depth.data_ptr<float>();
   const float* gvd2 = v_depth2.data_ptr<float>();
   const float* gva = v_alpha.data_ptr<float>();
-  const float nearf = static_cast<float>(near);
+  const float nearf = static_cast<float>(near), cxf = static_cast<float>(cx), cyf = static_cast<float>(cy);
 
   const std::vector<int32_t> band_order = bands_longest_first(pbs, nb);
 #pragma omp parallel if (pbs[nb] >= kParallelMin / 4)
@@ -707,7 +718,7 @@ std::vector<at::Tensor> composite_backward(
           max_last = std::max(max_last, pl[q]);
         }
       }
-      backward_band(sp, ch, nk, pbs, pbi, pss, band, W, BH, rows, max_last, nearf, k, st, slots.data());
+      backward_band(sp, ch, nk, pbs, pbi, pss, band, W, BH, rows, max_last, cxf, cyf, nearf, k, st, slots.data());
     }
   }
 
