@@ -12,7 +12,12 @@ from octosplat_surfel2d.rasterizer.constants import ALPHA_THRESHOLD
 
 W, H, F = 64, 48, 100.0
 K = torch.tensor([[F, 0.0, W / 2], [0.0, F, H / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
-BACKENDS = ["reference", pytest.param("cpu", marks=pytest.mark.skipif("not cpu.kernel_available()"))]
+BACKENDS = [
+    "reference",
+    pytest.param(
+        "cpu", marks=pytest.mark.skipif(not cpu.kernel_available(), reason="CPU surfel kernel did not build")
+    ),
+]
 
 
 def _quat_axis_angle(axis: tuple[float, float, float], angle: float) -> torch.Tensor:
@@ -49,8 +54,9 @@ def _disk(center, quat, scale: float, opacity: float, backend: str, **kw):
 
 
 def _pixel_grid():
-    ys, xs = torch.meshgrid(torch.arange(H, dtype=torch.float64) + 0.5, torch.arange(W, dtype=torch.float64) + 0.5,
-                            indexing="ij")  # fmt: skip
+    ys = torch.arange(H, dtype=torch.float64) + 0.5
+    xs = torch.arange(W, dtype=torch.float64) + 0.5
+    ys, xs = torch.meshgrid(ys, xs, indexing="ij")
     return xs, ys
 
 
