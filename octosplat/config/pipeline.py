@@ -311,11 +311,17 @@ def _restore(
             dropped.append(".".join(str(p) for p in fpath))
             continue
         if key not in target:
-            target[key] = value
-            for p, src in carried_sources.items():
-                if p[: len(fpath)] == fpath:
-                    layered.sources[p] = src
-        elif isinstance(target[key], dict) and isinstance(value, dict):
+            sub = _field_model(model, key, value) if fields is not None and isinstance(value, dict) else None
+            if not _is_model(sub):
+                target[key] = value
+                for p, src in carried_sources.items():
+                    if p[: len(fpath)] == fpath:
+                        layered.sources[p] = src
+                continue
+            target[key] = {}  # a nested model: restore it key by key
+            if fpath in carried_sources:
+                layered.sources[fpath] = carried_sources[fpath]
+        if isinstance(target[key], dict) and isinstance(value, dict):
             sub = _field_model(model, key, target[key]) if fields is not None else None
             same = keep_all and target[key].get("type") == value.get("type")
             _restore(target[key], value, sub, fpath, layered, carried_sources, same, dropped)
