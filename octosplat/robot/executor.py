@@ -158,7 +158,7 @@ class TransportExecutor(Executor):
             self.transport.send_joint_goal(joints, self.config.joint_names)
             self.goals += 1
         except Exception as e:  # a refused goal is a failed motion, not a crash
-            log.warning("joint goal refused by the transport: %s", e)
+            log.warning("goal refused by the transport: %s", e)
             self.failures += 1
             return None
         deadline = time.monotonic() + self.config.timeout_s
