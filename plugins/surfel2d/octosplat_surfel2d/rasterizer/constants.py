@@ -35,5 +35,6 @@ DEFAULT_NEAR: float = 0.05
 DEFAULT_FAR: float = 100.0
 
 #: Padding of a surfel's screen box, px. The box already holds every pixel whose alpha reaches
-#: ALPHA_THRESHOLD; the pad absorbs float32 rounding at its edge (it only costs work).
-BOX_PAD: float = 0.5
+#: ALPHA_THRESHOLD; the pad absorbs float32 rounding at its edge (far below 0.05 px; it only costs
+#: work: about 1 px^2 per pixel of perimeter).
+BOX_PAD: float = 0.05

@@ -65,6 +65,11 @@ inline v8f splat8(float x) { return v8f{x, x, x, x, x, x, x, x}; }
 inline v8i splat8i(int32_t x) { return v8i{x, x, x, x, x, x, x, x}; }
 inline float hsum8(v8f v) { return ((v[0] + v[1]) + (v[2] + v[3])) + ((v[4] + v[5]) + (v[6] + v[7])); }
 inline int32_t hsum8(v8i v) { return v[0] + v[1] + v[2] + v[3] + v[4] + v[5] + v[6] + v[7]; }
+inline bool any8(v8i v) {
+  uint64_t a[4];
+  std::memcpy(a, &v, sizeof(a));
+  return (a[0] | a[1] | a[2] | a[3]) != 0;
+}
 
 // exp(x) per lane for x <= 0: range reduction x = n ln2 + r, a degree-5 polynomial for e^r on
 // |r| <= ln2 / 2 and 2^n through the exponent bits (relative error about 2e-7, branch-free).
@@ -408,6 +413,7 @@ void forward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t* 
         const Chunk c = eval_chunk(g, r, x, cx, near, k);
         const v8f Tp = load8(Tr);
         const v8i ok = c.ok & (Tp > zero);
+        if (!any8(ok)) continue;  // no pair here: nothing changes
         const v8f nT = Tp * (1.0f - c.alpha);
         const v8i term = ok & (nT <= tmin);
         const v8i con = ok & ~term;
@@ -465,6 +471,7 @@ void backward_band(const Surfel* sp, const float* ch, int64_t nk, const int32_t*
         float* ar = st.acc.data() + off;
         const Chunk c = eval_chunk(g, r, x, cx, near, k);
         const v8i ok = c.ok & (rank <= load8(st.last.data() + off));
+        if (!any8(ok)) continue;  // no pair here: no gradient, no change of state
         const v8f Tp = load8(Tr);
         const v8f alpha = ok ? c.alpha : zero;
         const v8f w = alpha * Tp;
