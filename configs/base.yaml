@@ -21,9 +21,14 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   iterations: 60             # K_mapping
   max_range: 1.0
   mixins: [robust_mapping, background_pruning]   # the paper's contribution; [] = vanilla
-  # lr.semantics stays SGS-SLAM's 2.5e-3. The authors' 0.02 lets background pruning remove ~70%
-  # of the Gaussians (about 2x faster mapping) but, under label noise, costs recall: mean F1
-  # -0.09 over rows 1, 2, 3, 5 (3 of 4 worse). Try it with --set backbone.lr.semantics=0.02.
+  lr:
+    semantics: 0.02          # the paper authors' rate (SGS-SLAM: 2.5e-3). With robust mapping's
+  # evidence-scaled semantic steps (robust_mapping.evidence_steps, on by default: plain Adam
+  # normalises the paper's conf^2 weighting away, so one wrong low-confidence label made false
+  # fruit), calibrated on row 1 on one fixed trajectory (docs/robustness.md): seg/none F1 0.614 ->
+  # 0.666 (precision 0.761 -> 0.978), none/none 0.823 -> 0.816, Gaussians 316k -> 222k. Plain Adam
+  # at 0.02 gave 0.591. The paper's settings: --set backbone.lr.semantics=2.5e-3 and
+  # backbone.mixins=[{type: robust_mapping, evidence_steps: false}, background_pruning].
 
 gains:
   exploration: {type: uvc}         # unknown voxel count, frontier and row-prior views

@@ -193,6 +193,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=args.executor,
         address=args.address,
+        only=[k.strip() for k in args.only.split(",") if k.strip()] if args.only else None,
     )
     print(f"bench: {args.out}/bench.json, {args.out}/report.md")
     if data["failed"]:
@@ -267,6 +268,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="active",
         help="active: every condition its own active loop (the paper's); fixed: one recorded trajectory "
         "per scene, every condition mapped on it with the noise drawn again (paired comparisons).",
+    )
+    b.add_argument(
+        "--only",
+        help="Run only these experiments besides the recordings, as name@condition keys "
+        "(e.g. sgs_ours@seg/none,sgs@seg/depth); bench.json covers what the folder holds of them.",
     )
     b.add_argument("--out", default="runs/bench", help="Bench folder (finished experiments are reused).")
     b.add_argument("--configs", help="Folder with bench.yaml and bench_octomap_*.yaml (default: configs/).")

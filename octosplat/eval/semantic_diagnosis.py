@@ -120,6 +120,12 @@ def diagnose(backbone: Any, truth_points: np.ndarray, threshold: float = 0.01) -
     else:
         d_called = np.full(len(truth_points), np.inf)
     missed = d_called > threshold
+    truth_votes = keyframe_votes(backbone, np.asarray(truth_points, dtype=np.float64))
+    seen = truth_votes["views"] > 0
+    confident = truth_votes["fruit_weight"] >= 0.25  # some keyframe said fruit with confidence >= 0.5
+    out["truth_seen"] = float(np.mean(seen))
+    out["truth_seen_once"] = float(np.mean(truth_votes["views"] == 1))
+    out["truth_labelled_fruit_confidently"] = float(np.mean(confident))
     out["recall"] = float(np.mean(~missed))
     out["missed_no_gaussian"] = float(np.mean(missed & (d_any > threshold)))
     out["missed_not_called_fruit"] = float(np.mean(missed & (d_any <= threshold)))

@@ -49,6 +49,13 @@ MIXINS = {
     "_bp": "[background_pruning]",
     "_ours": "[robust_mapping,background_pruning]",
 }
+FIXED_VARIANTS = {
+    "_ours_adam": ["backbone.lr.semantics=2.5e-3"],
+}
+"""Extra overrides of fixed-protocol variants: ``_ours_adam`` is the method with plain Adam semantic
+steps at SGS-SLAM's rate (this project's earlier default), paired against today's on the same
+frames (docs/robustness.md)."""
+ADAM_MIXINS = "[{type: robust_mapping, evidence_steps: false}, background_pruning]"
 PROTOCOLS = ("active", "fixed")
 RESIMULATE = ["bag.sensor_noise=resimulate", "bag.topics.labels=null", "bag.topics.confidence=null"]
 """Replay overrides of the fixed protocol: colour, depth and labels drawn again from ground truth."""
@@ -178,6 +185,8 @@ def experiments_fixed(scenes: list[tuple[int, int]], backbones: list[str]) -> li
                 variants = {
                     b: dict(MIXINS) if b == "sgs" else {"": "[]", "_ours": MIXINS["_ours"]} for b in backbones
                 }
+            if cond in ("seg/none", "none/none"):
+                variants["sgs"]["_ours_adam"] = ADAM_MIXINS
             for b, suffixes in variants.items():
                 for suffix, mixins in suffixes.items():
                     replays.append(
@@ -189,7 +198,8 @@ def experiments_fixed(scenes: list[tuple[int, int]], backbones: list[str]) -> li
                             overrides=scene_set
                             + cond_set
                             + RESIMULATE
-                            + [f"backbone.type={b}", f"backbone.mixins={mixins}"],
+                            + [f"backbone.type={b}", f"backbone.mixins={mixins}"]
+                            + FIXED_VARIANTS.get(suffix, []),
                             protocol="fixed",
                         )
                     )
@@ -273,6 +283,7 @@ def bench(
     workers: int = 1,
     executor: str = "serial",
     address: str | None = None,
+    only: list[str] | None = None,
 ) -> dict:
     """Run (or continue) the bench and write ``bench.json`` and ``report.md``; returns bench.json.
 
@@ -286,6 +297,7 @@ def bench(
         executor: ``serial`` (this machine) or ``ray`` (a Ray cluster, no shared filesystem
             needed; see :mod:`octosplat.pipeline.bench_exec`).
         address: the Ray cluster to join (``auto``, ``HOST:PORT``); None starts a local one.
+        only: run only these experiments (``name@condition`` keys) besides the recordings.
     """
     from octosplat.core.errors import ValidationError
     from octosplat.pipeline.bench_exec import check_executor, run_plan
@@ -303,6 +315,8 @@ def bench(
     backbones = [b for b in ("sgs", "surfel2d", "gs3lam") if b in get_registry().names("backbone")]
     chosen = scene_list(scenes) if isinstance(scenes, int) else list(scenes)
     plan = experiments_fixed(chosen, backbones) if protocol == "fixed" else experiments(chosen, backbones)
+    if only:
+        plan = [e for e in plan if e.record or e.key in set(only)]
     ran = run_plan(plan, root, cfg_dir, timeout, executor=executor, workers=workers, address=address)
     results: dict[tuple[str, str], list[dict]] = {}
     per_scene: list[dict] = []

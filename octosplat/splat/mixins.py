@@ -65,9 +65,10 @@ class RobustMappingConfig(PluginConfig):
     )
     neutral_init: bool = Field(True, description="Start new Gaussians with neutral semantics.")
     evidence_steps: bool = Field(
-        False,
+        True,
         description="Semantic steps grow with the confidence-weighted evidence a Gaussian receives "
-        "(Adam would normalise the confidence weighting away; see GaussianStore.set_evidence_steps).",
+        "(plain Adam normalises the confidence weighting away; false: plain Adam, as SGS-SLAM; see "
+        "GaussianStore.set_evidence_steps and docs/robustness.md).",
     )
 
 
