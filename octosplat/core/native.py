@@ -91,6 +91,7 @@ KERNEL_MODULES = (
     "octosplat.splat.losses",
     "octosplat.occupancy.kernels",
     "octosplat.sim.render",
+    "octosplat_surfel2d.rasterizer.cpu",
 )
 _KERNELS: dict[str, Any] = {}
 

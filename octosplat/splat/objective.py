@@ -29,8 +29,9 @@ from torch import Tensor
 from octosplat.core.errors import ValidationError
 from octosplat.splat import losses
 
-LossFn = Callable[[Tensor, Tensor, "Tensor | None", "Tensor | None"], Tensor]
-"""A custom term: ``fn(pred, target, mask, pixel_weight) -> scalar``."""
+LossFn = Callable[[Tensor, "Tensor | None", "Tensor | None", "Tensor | None"], Tensor]
+"""A custom term: ``fn(pred, target, mask, pixel_weight) -> scalar`` (``target`` is None for a
+regulariser of the render alone, ``target_key=None``)."""
 
 DepthConvention = Literal["accumulated", "expected"]
 """What ``RenderedView.depth`` holds: ``sum w z`` ("accumulated") or ``sum w z / sum w`` ("expected")."""
@@ -132,13 +133,13 @@ class LossTerm:
     By default the term is ``alpha * L1 + (1 - alpha) * (1 - SSIM)`` between
     ``view.get(render_key)`` and ``targets.get(target_key)`` (``alpha = 1``: pure L1); a
     backbone with another form (cross-entropy, a regulariser) passes ``fn`` and sets ``alpha``
-    to None. Mixins change ``weight``, ``mask``, ``pixel_weight`` and, where it is not None,
-    ``alpha``.
+    to None; a regulariser of the render alone (no target) also sets ``target_key`` to None.
+    Mixins change ``weight``, ``mask``, ``pixel_weight`` and, where it is not None, ``alpha``.
 
     Attributes:
         weight: factor of the term in the total loss (0 disables it; it is then not computed).
         render_key: which render the term reads.
-        target_key: which target the term reads.
+        target_key: which target the term reads (None: none, for a custom ``fn`` only).
         alpha: L1 fraction of an L1/D-SSIM term, or None for a custom ``fn``.
         mask: [H, W] bool pixels the term averages over (None: all pixels).
         pixel_weight: [H, W] per-pixel factor, not normalised (None: 1).
@@ -147,7 +148,7 @@ class LossTerm:
 
     weight: float
     render_key: str
-    target_key: str
+    target_key: str | None
     alpha: float | None = 1.0
     mask: Tensor | None = None
     pixel_weight: Tensor | None = None
@@ -156,6 +157,8 @@ class LossTerm:
     def __post_init__(self) -> None:
         if (self.fn is None) == (self.alpha is None):
             raise ValidationError("LossTerm.alpha", self.alpha, "a float for L1/D-SSIM terms, None with fn")
+        if self.target_key is None and self.fn is None:
+            raise ValidationError("LossTerm.target_key", None, "a target name for L1/D-SSIM terms")
 
     def restrict(self, mask: Tensor) -> None:
         """Intersect the term's pixel mask with ``mask`` [H, W] bool."""
@@ -163,7 +166,8 @@ class LossTerm:
 
     def evaluate(self, view: RenderedView, targets: MappingTargets) -> Tensor:
         """The term's unweighted value (a scalar tensor)."""
-        pred, target = view.get(self.render_key), targets.get(self.target_key)
+        pred = view.get(self.render_key)
+        target = None if self.target_key is None else targets.get(self.target_key)
         if self.fn is not None:
             return self.fn(pred, target, self.mask, self.pixel_weight)
         return losses.photometric(pred, target, float(self.alpha), self.mask, self.pixel_weight)
