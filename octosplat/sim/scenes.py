@@ -202,13 +202,7 @@ class SimScene(GroundTruthScene, NoiseModelScene):
             intrinsics=intrinsics,
             T_world_cam=T_cmd,
             timestamp=frame_id * cfg.sway.frame_interval,
-            ground_truth=GroundTruth(
-                labels=res.labels,
-                instances=res.instances,
-                depth=res.depth,
-                stuff=self._stuff(res.instances),
-                rgb=res.rgb,
-            ),
+            ground_truth=self._ground_truth(res),
             frame_id=frame_id,
             extras={"T_world_cam_true": T_true, "scene": self.name},
         )
@@ -249,6 +243,16 @@ class SimScene(GroundTruthScene, NoiseModelScene):
         rgb, depth = self.sensor_noise(gt.rgb, gt.depth, frame.intrinsics, frame.frame_id)
         return dataclasses.replace(frame, rgb=rgb, depth=depth, labels=None, confidence=None)
 
+    def _ground_truth(self, res: Any) -> GroundTruth:
+        """The noise-free annotations of a render result."""
+        return GroundTruth(
+            labels=res.labels,
+            instances=res.instances,
+            depth=res.depth,
+            stuff=self._stuff(res.instances),
+            rgb=res.rgb,
+        )
+
     def _stuff(self, instances: np.ndarray) -> np.ndarray:
         """[H, W] bool: pixels of amorphous surfaces (ground, walls) that a segmenter outputs no
         object mask for, as opposed to objects (fruits, leaves, stems, pots)."""
@@ -273,13 +277,7 @@ class SimScene(GroundTruthScene, NoiseModelScene):
             depth=res.depth.copy(),
             intrinsics=intrinsics,
             T_world_cam=T,
-            ground_truth=GroundTruth(
-                labels=res.labels,
-                instances=res.instances,
-                depth=res.depth,
-                stuff=self._stuff(res.instances),
-                rgb=res.rgb,
-            ),
+            ground_truth=self._ground_truth(res),
             frame_id=-1,
             extras={"T_world_cam_true": T, "scene": self.name},
         )
