@@ -8,12 +8,14 @@ callers keep a pure-PyTorch reference to fall back to when a build is impossible
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
 import platform
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -68,14 +70,15 @@ def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any
         build_dir = cache_root() / "ext" / f"{name}_{tag}"
         build_dir.mkdir(parents=True, exist_ok=True)
         try:
-            module = cpp_extension.load(
-                name=f"{name}_{tag}",
-                sources=[str(s) for s in sources],
-                extra_cflags=flags,
-                extra_ldflags=["-fopenmp"],
-                build_directory=str(build_dir),
-                verbose=verbose,
-            )
+            with _build_lock(build_dir):
+                module = cpp_extension.load(
+                    name=f"{name}_{tag}",
+                    sources=[str(s) for s in sources],
+                    extra_cflags=flags,
+                    extra_ldflags=["-fopenmp"],
+                    build_directory=str(build_dir),
+                    verbose=verbose,
+                )
         except Exception as e:  # compiler missing, ninja missing, or a build error
             text = str(e).strip().splitlines()
             msg = f"building the {name} kernel failed: " + " | ".join(text[-8:])
@@ -83,6 +86,28 @@ def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any
             raise RuntimeError(msg) from e
         _LOADED[name] = module
         return module
+
+
+@contextlib.contextmanager
+def _build_lock(build_dir: Path) -> Iterator[None]:
+    """Hold an OS file lock on ``build_dir`` while torch builds or loads the kernel there.
+
+    torch's own build lock is a plain ``lock`` file that a killed build leaves behind, after which
+    every later process waits for it forever. The OS lock is released when its holder dies, so
+    whoever holds it knows no live process is building, and removes a stale ``lock`` file first.
+    """
+    import fcntl
+
+    with open(build_dir / "octosplat.lock", "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            stale = build_dir / "lock"
+            if stale.exists():
+                log.warning("removing a stale build lock left by a killed build: %s", stale)
+                stale.unlink(missing_ok=True)
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 # Modules that own compiled kernels; each calls register_kernel() when imported.
