@@ -107,6 +107,20 @@ class EvalConfig(PluginConfig):
     views: ViewMetricsConfig = Field(
         default_factory=ViewMetricsConfig, description="Novel-view metric options."
     )
+    coverage_curve: bool = Field(
+        False,
+        description="After each mapped viewpoint of a live run, record the fruit recall so far (true "
+        "fruit points within threshold of a fruit Gaussian) as the timings.csv coverage column, and "
+        "write coverage_curve and viewpoints_to_coverage (the first viewpoint count reaching 80% of "
+        "the final value) to metrics.json; off by default: a KD-tree per viewpoint costs time. "
+        "Needs ground truth (eval.enabled not false).",
+    )
+
+    @model_validator(mode="after")
+    def _coverage_needs_evaluation(self) -> EvalConfig:
+        if self.coverage_curve and self.enabled is False:
+            raise ValueError("coverage_curve = true needs the ground truth: eval.enabled is false")
+        return self
 
 
 class OutputConfig(PluginConfig):

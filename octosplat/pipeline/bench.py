@@ -6,7 +6,8 @@ Two protocols:
   pruning) runs actively in each of the four noise conditions and records its observations under
   combined noise; every backbone variant is then mapped offline on that recording (vanilla,
   robust mapping only, background pruning only, both), and the semantic-occupancy baselines
-  (0.01 m, 0.015 m) run their own active loops.
+  (0.01 m, 0.015 m) run their own active loops, as does the hybrid loop with the greedy
+  next-best-view planner (paired with the graph planner on F1 and viewpoints-to-coverage).
 * ``fixed``: per scene, one trajectory is recorded once by the hybrid loop under combined noise,
   with the simulator's ground truth (true labels and instances, noise-free depth and colour, the
   stuff mask, frame indices). Every noise condition and mixin set, and the 0.01 m occupancy
@@ -59,6 +60,11 @@ ADAM_MIXINS = "[{type: robust_mapping, evidence_steps: false}, background_prunin
 PROTOCOLS = ("active", "fixed")
 RESIMULATE = ["bag.sensor_noise=resimulate", "bag.topics.labels=null", "bag.topics.confidence=null"]
 """Replay overrides of the fixed protocol: colour, depth and labels drawn again from ground truth."""
+COVERAGE = "eval.coverage_curve=true"
+"""Records the coverage curve (viewpoints-to-coverage) of the runs the planners are compared on."""
+GREEDY = ["planner.type=greedy", "planner.k_exec=1", COVERAGE]
+"""``hybrid_greedy``: the classic next-best view (one viewpoint per plan) instead of the graph
+planner, measured like ``hybrid`` under combined noise."""
 RECON = ("chamfer_m", "precision", "recall", "f1")
 VIEWS = ("psnr", "ssim", "depth_l1_m", "miou")
 
@@ -115,13 +121,22 @@ class Experiment:
 
 
 def experiments(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Experiment]:
-    """Every experiment of the bench, in the order they run (recordings before their replays)."""
+    """Every experiment of the bench, in the order they run (recordings before their replays).
+
+    Under combined noise the hybrid loop runs with the ``graph`` planner (``hybrid``, the
+    recording) and with the ``greedy`` next-best view (``hybrid_greedy``, one viewpoint per plan),
+    both recording their coverage curve, so the two planners pair per scene on F1 and on
+    viewpoints-to-coverage (:data:`~octosplat.pipeline.bench_paired.ACTIVE_COMPARISONS`).
+    """
     out: list[Experiment] = []
     for sc in scenes:
         scene_set = [f"scene.row={sc[0]}", f"scene.replica={sc[1]}"]
         for cond, cond_set in CONDITIONS.items():
+            coverage = [COVERAGE] if cond == COMBINED else []
             out.append(
-                Experiment("hybrid", cond, sc, overrides=scene_set + cond_set, record=cond == COMBINED)
+                Experiment(
+                    "hybrid", cond, sc, overrides=scene_set + cond_set + coverage, record=cond == COMBINED
+                )
             )
             out.append(
                 Experiment(
@@ -140,6 +155,9 @@ def experiments(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Exp
                 config="bench_octomap_0.015.yaml",
                 overrides=scene_set + CONDITIONS[COMBINED],
             )
+        )
+        out.append(
+            Experiment("hybrid_greedy", COMBINED, sc, overrides=scene_set + CONDITIONS[COMBINED] + GREEDY)
         )
         for b in backbones:
             suffixes = MIXINS if b == "sgs" else {"": "[]", "_ours": MIXINS["_ours"]}
@@ -301,7 +319,7 @@ def bench(
     """
     from octosplat.core.errors import ValidationError
     from octosplat.pipeline.bench_exec import check_executor, run_plan
-    from octosplat.pipeline.bench_paired import paired_results, reproduction
+    from octosplat.pipeline.bench_paired import ACTIVE_COMPARISONS, paired_results, reproduction
     from octosplat.pipeline.bench_report import write_bench_report
     from octosplat.pipeline.provenance import provenance
     from octosplat.plugins import get_registry
@@ -343,6 +361,8 @@ def bench(
     if protocol == "fixed":
         data["paired"] = paired_results(per_scene)
         data["reproduction_f1"] = reproduction(per_scene)
+    else:
+        data["paired"] = paired_results(per_scene, ACTIVE_COMPARISONS)
     write_json(root / "bench.json", data)
     write_bench_report(root, data)
     return data

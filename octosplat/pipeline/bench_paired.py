@@ -88,6 +88,16 @@ FIXED_COMPARISONS: tuple[Comparison, ...] = (
 )  # fmt: skip
 """The fixed protocol's comparisons, with the method's targets."""
 
+ACTIVE_COMPARISONS: tuple[Comparison, ...] = (
+    Comparison("planner: graph - greedy", "f1", f"hybrid@{COMBINED}", f"hybrid_greedy@{COMBINED}"),
+    Comparison(
+        "planner: graph - greedy, viewpoints to 80% coverage (lower is better)", "viewpoints_to_coverage",
+        f"hybrid@{COMBINED}", f"hybrid_greedy@{COMBINED}",
+    ),
+)  # fmt: skip
+"""The active protocol's comparisons: the graph planner against the greedy next-best view on the
+same scenes under combined noise (reported, no targets)."""
+
 
 def metric_value(metrics: dict[str, Any], metric: str) -> float | None:
     """``metrics[metric]``, following one ``a.b`` level; None when absent or not a number."""

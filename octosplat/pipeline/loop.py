@@ -231,6 +231,13 @@ class ActiveLoop:
         if frame is None:
             s.failures += 1
             return True
+        if self.config.eval.coverage_curve and self.c.truth_scene is not None:
+            from octosplat.eval.coverage import COLUMN, fruit_coverage
+            from octosplat.pipeline.evaluate import fruit_points
+
+            truth = self.c.truth_scene.ground_truth().points
+            cover = fruit_coverage(fruit_points(self.c), truth, self.config.eval.threshold)
+            s.timings[-1][COLUMN] = round(cover, 6)  # outside the timed phases
         s.current = vp
         s.successes += 1
         if self.on_viewpoint is not None:

@@ -131,6 +131,12 @@ class RunFolder:
         metrics["peak_memory_mb"] = round(peak_rss_mb(), 1)
         metrics["seconds_per_viewpoint"] = {k: round(v, 4) for k, v in per_vp.items()}
         metrics["viewpoints"] = loop.viewpoints
+        from octosplat.eval.coverage import coverage_curve, viewpoints_to_coverage
+
+        metrics["coverage_curve"] = coverage_curve(rows)  # None without eval.coverage_curve
+        metrics["viewpoints_to_coverage"] = (
+            None if metrics["coverage_curve"] is None else viewpoints_to_coverage(metrics["coverage_curve"])
+        )
         metrics["wall_seconds"] = round(wall_s, 2)
         metrics["provenance"] = provenance(config)
         metrics.update(

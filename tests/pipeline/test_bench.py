@@ -34,6 +34,26 @@ def test_experiments_record_before_replay_and_cover_the_protocol():
     assert "backbone.mixins=[background_pruning]" in sgs_bp.overrides
 
 
+def test_active_protocol_runs_greedy_beside_graph_and_measures_both_alike():
+    from octosplat.config import load_config
+    from octosplat.pipeline.bench import ROOT_CONFIGS
+
+    exps = experiments([(1, 1), (5, 1)], ["sgs"])
+    for sc in [(1, 1), (5, 1)]:
+        greedy = [e for e in exps if e.name == "hybrid_greedy" and e.scene == sc]
+        assert len(greedy) == 1 and greedy[0].condition == COMBINED and greedy[0].kind == "run"
+        assert not greedy[0].record
+        graph = next(e for e in exps if e.key == f"hybrid@{COMBINED}" and e.scene == sc)
+        for e in (graph, greedy[0]):
+            assert "eval.coverage_curve=true" in e.overrides
+        assert set(greedy[0].overrides) - set(graph.overrides) == {"planner.type=greedy", "planner.k_exec=1"}
+        cfg = load_config(ROOT_CONFIGS / greedy[0].config, greedy[0].overrides)
+        assert cfg.planner.type == "greedy" and cfg.planner.k_exec == 1 and cfg.eval.coverage_curve
+        assert load_config(ROOT_CONFIGS / graph.config, graph.overrides).planner.type == "graph"
+    others = [e for e in exps if e.key == "hybrid@none/none"]
+    assert others and all("eval.coverage_curve=true" not in e.overrides for e in others)
+
+
 def _m(f1, chamfer, recall=0.9, gaussians=1000, splat=1.0, total=2.0, count=0.85, volume=0.82):
     return {
         "f1": f1,
@@ -161,3 +181,23 @@ def test_paired_results_pair_scenes_and_judge_targets_on_mean_or_interval():
     assert out["pruned"]["mean"] == pytest.approx(0.70) and out["pruned"]["met"] is True
     assert set(seg["per_scene"]) == {"row2_rep1", "row3_rep1", "row5_rep1"}
     assert reproduction(runs) == pytest.approx({s: 0.0005 for s in ("row2_rep1", "row3_rep1", "row5_rep1")})
+
+
+def test_active_comparisons_pair_graph_and_greedy_per_scene():
+    from octosplat.pipeline.bench_paired import ACTIVE_COMPARISONS, paired_results
+
+    runs = []
+    for i, sc in enumerate([(1, 1), (5, 1), (2, 1)]):
+        runs += [
+            _run("hybrid", COMBINED, sc, f1=0.80 + 0.02 * i, viewpoints_to_coverage=6 + i),
+            _run("hybrid_greedy", COMBINED, sc, f1=0.75, viewpoints_to_coverage=9 + 2 * i),
+        ]
+    runs.append(_run("hybrid_greedy", COMBINED, (6, 1), f1=0.1, viewpoints_to_coverage=None))  # unpaired
+    out = paired_results(runs, ACTIVE_COMPARISONS)
+    by_metric = {r["metric"]: r for r in out}
+    assert set(by_metric) == {"f1", "viewpoints_to_coverage"}
+    assert by_metric["f1"]["n"] == 3 and by_metric["f1"]["mean"] == pytest.approx(0.07)
+    vtc = by_metric["viewpoints_to_coverage"]
+    assert vtc["mean"] == pytest.approx(-4.0) and "lower is better" in vtc["name"]
+    assert vtc["per_scene"] == pytest.approx({"row1_rep1": -3.0, "row2_rep1": -5.0, "row5_rep1": -4.0})
+    assert all(r["target"] is None and r["met"] is None for r in out)
