@@ -201,3 +201,25 @@ def test_active_comparisons_pair_graph_and_greedy_per_scene():
     assert vtc["mean"] == pytest.approx(-4.0) and "lower is better" in vtc["name"]
     assert vtc["per_scene"] == pytest.approx({"row1_rep1": -3.0, "row2_rep1": -5.0, "row5_rep1": -4.0})
     assert all(r["target"] is None and r["met"] is None for r in out)
+
+
+def test_active_bench_reports_graph_against_greedy_from_finished_folders(tmp_path):
+    import json
+
+    from octosplat.pipeline.bench import bench
+
+    root, scenes = tmp_path / "bench", [(1, 1), (5, 1)]
+    only = [f"hybrid_greedy@{COMBINED}"]
+    for i, sc in enumerate(scenes):  # finished run folders are reused as they are: nothing runs
+        for e in experiments([sc], ["sgs"]):
+            if e.record or e.key in only:
+                graph = e.name == "hybrid"
+                m = {"f1": 0.8 + 0.1 * i if graph else 0.7, "viewpoints_to_coverage": 5 if graph else 8 + i}
+                e.folder(root).mkdir(parents=True)
+                (e.folder(root) / "metrics.json").write_text(json.dumps(m))
+    data = bench(root, scenes=scenes, only=only)
+    assert not data["failed"] and len(data["runs"]) == 4
+    paired = {p["metric"]: p for p in data["paired"]}
+    assert paired["f1"]["mean"] == pytest.approx(0.15) and paired["f1"]["n"] == 2
+    assert paired["viewpoints_to_coverage"]["mean"] == pytest.approx(-3.5)
+    assert "viewpoints_to_coverage" in (root / "report.md").read_text()
