@@ -13,13 +13,40 @@ Steps (the paper's Phenotyping section):
 2. DBSCAN with ``eps`` (0.02 m) and ``min_samples`` (10, the point itself included, as in
    scikit-learn); DBSCAN noise is not a fruit. The paper calibrates these on row 1 and evaluates
    on rows 2 to 6.
-3. Fragments (off by default): clusters with fewer than ``min_cluster_points`` points, or whose
+3. Splitting merged fruits (``split_merged``, on by default; off gives the paper's plain DBSCAN).
+   DBSCAN joins fruits that touch (tomato trusses, neighbouring peppers) into one cluster, whose
+   hull then spans several fruits. Fruit points sample fruit *surfaces*, so the points of a single
+   fruit lie near the surface of their convex hull, while in a merged cluster the points where two
+   fruits meet lie deep inside the hull. Per cluster, without ground truth:
+
+   a. Depth of each point below the cluster's hull (:func:`hull_depth`). A cluster whose 95th
+      percentile depth is below ``split_concavity`` of its equivalent-sphere radius is one convex
+      blob and is kept; so is one whose median depth exceeds ``split_max_solidity`` of it (a solid
+      cloud fills its hull; it is not a sampled surface).
+   b. Candidate partitions: spectral cuts of the k-nearest-neighbour graph of (at most
+      ``split_sample_points`` of) its points into k = 2 up to ``split_max_parts`` parts; they cut
+      the sampled surface where it is narrow. The first k is accepted whose parts all have at least
+      ``min_samples`` points, a hull volume of at least ``split_min_part_fraction`` of the map's
+      median cluster volume, and a blob shape (smallest principal spread >= ``split_min_thickness``
+      of the largest), and where every boundary between two parts (points with a k-nearest neighbour
+      in the other part) is a concave neck: its median depth below the cluster's hull is at least
+      ``split_neck_depth`` of the cluster's equivalent radius *and* ``split_neck_contrast`` times
+      the thickness of either part (median depth of a part's points below its own hull). Cutting one
+      fruit in pieces fails the first test (the cut runs along the hull surface); a solid or thick
+      blob fails the second.
+   c. Every point joins the part of its nearest sampled point, then moves to the neighbouring part
+      whose least-squares sphere it lies closest to (so the boundary sits where the surfaces
+      meet); each part is examined again (a truss is split step by step), up to four levels deep.
+
+   All thresholds are relative (to radii, to the map's median cluster), so one setting serves
+   peppers and tomatoes and maps of any density.
+4. Fragments (off by default): clusters with fewer than ``min_cluster_points`` points, or whose
    hull volume is below ``min_volume_fraction`` of the 90th-percentile cluster volume, are
    mislabelled leaf patches rather than fruits, and their points count as noise.
-4. Per cluster: centroid (mean of its points), and volume = volume of the convex hull of its
+5. Per cluster: centroid (mean of its points), and volume = volume of the convex hull of its
    points (scipy ``ConvexHull``). A cluster whose points are coplanar or collinear has no 3-D hull:
    its volume is 0 and it is counted in ``degenerate_hulls`` with a logged warning.
-5. ``Accuracy = 1 - |gt - est| / gt``, clamped at 0 (an estimate more than twice the truth scores
+6. ``Accuracy = 1 - |gt - est| / gt``, clamped at 0 (an estimate more than twice the truth scores
    0, not a negative number). With ``gt = 0`` the accuracy is 1 if ``est = 0`` and 0 otherwise.
    Count accuracy compares numbers of fruits; volume accuracy compares total volumes, each
    the sum over fruits.
@@ -60,7 +87,9 @@ __all__ = [
     "match_fruits",
     "phenotype",
     "phenotyping_accuracy",
+    "hull_depth",
     "radius_outlier_mask",
+    "split_cluster",
     "statistical_outlier_mask",
     "write_fruits_csv",
 ]
@@ -94,6 +123,57 @@ class PhenotypingConfig(PluginConfig):
         description="Clusters whose hull volume is below this fraction of the 90th-percentile cluster "
         "volume are fragments (mislabelled leaf patches), not fruits; 0 keeps every cluster. Relative, "
         "so one value serves fruits of any size and maps of any density.",
+    )
+    split_merged: bool = Field(
+        True,
+        description="Split DBSCAN clusters that hold several touching fruits at their concave necks "
+        "(needs no ground truth); false gives the paper's plain DBSCAN clusters.",
+    )
+    split_concavity: float = Field(
+        0.15,
+        gt=0.0,
+        description="A cluster is examined for a split when the 95th percentile of its points' depth "
+        "below its convex hull exceeds this fraction of its equivalent-sphere radius.",
+    )
+    split_max_solidity: float = Field(
+        0.25,
+        gt=0.0,
+        description="Clusters whose median point lies deeper below the hull than this fraction of the "
+        "equivalent-sphere radius fill their hull (a solid cloud, not a sampled fruit surface) and "
+        "are never split.",
+    )
+    split_neck_depth: float = Field(
+        0.15,
+        gt=0.0,
+        description="A split is accepted only when the points along every boundary between two parts "
+        "lie this deep below the cluster's hull (median, relative to the cluster's "
+        "equivalent-sphere radius): parts must meet in a concave neck, not on a convex surface.",
+    )
+    split_neck_contrast: float = Field(
+        2.0,
+        ge=1.0,
+        description="A neck must also lie this many times deeper below the hull than the cluster's "
+        "points do in general (median), so a solid or thick-shelled blob is not cut through its middle.",
+    )
+    split_max_parts: int = Field(
+        6, ge=2, description="Most parts one split tries (k-means with k = 2 .. this); parts are split again."
+    )
+    split_min_part_fraction: float = Field(
+        0.05,
+        gt=0.0,
+        lt=1.0,
+        description="Every part of a split needs a hull volume of at least this fraction of the median "
+        "cluster volume of the map (relative, like min_volume_fraction).",
+    )
+    split_min_thickness: float = Field(
+        0.2,
+        ge=0.0,
+        lt=1.0,
+        description="Every part of a split must be a blob: its smallest principal standard deviation at "
+        "least this fraction of its largest (a flat leaf or stem patch is not a fruit).",
+    )
+    split_sample_points: int = Field(
+        1500, ge=50, description="Points per cluster the split search works on (all points are assigned)."
     )
 
 
@@ -219,6 +299,200 @@ def convex_hull_volume(points: np.ndarray) -> tuple[float, bool]:
     return float(hull.volume), False
 
 
+# ----------------------------------------------------------------------------- splitting merged fruits
+
+
+def hull_depth(points: np.ndarray, hull: ConvexHull) -> np.ndarray:
+    """[N] distance (metres, >= 0) of each point to the surface of ``hull``, measured inwards.
+
+    ``hull`` must be the convex hull of ``points`` (or contain them); points on the hull are 0.
+    """
+    # equations rows are (n, offset) with n . x + offset <= 0 inside and |n| = 1
+    signed = points @ hull.equations[:, :3].T + hull.equations[:, 3]
+    return np.maximum(-signed.max(axis=1), 0.0)
+
+
+def _equivalent_radius(volume: float) -> float:
+    """Radius (m) of the sphere of ``volume`` cubic metres."""
+    return (3.0 * volume / (4.0 * math.pi)) ** (1.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class _SplitRule:
+    """The thresholds of :func:`split_cluster` (see :class:`PhenotypingConfig`)."""
+
+    concavity: float
+    max_solidity: float
+    neck_depth: float
+    neck_contrast: float
+    max_parts: int
+    min_part_volume: float
+    min_thickness: float
+    min_part_points: int
+    sample_points: int
+    max_depth: int = 4
+
+
+def split_cluster(points: np.ndarray, rule: _SplitRule, depth: int = 0) -> list[np.ndarray]:
+    """Split one DBSCAN cluster into the touching fruits it holds.
+
+    Args:
+        points: [N, 3] the cluster's points, metres.
+        rule: the thresholds.
+        depth: recursion depth (parts of an accepted split are split again).
+
+    Returns:
+        Index arrays into ``points``, one per fruit (a single array of all indices when the cluster
+        is one blob or no split passes the tests).
+    """
+    n = len(points)
+    whole = [np.arange(n)]
+    if depth >= rule.max_depth or n < 2 * rule.min_part_points:
+        return whole
+    hull = _hull(points)
+    if hull is None or hull.volume < 2.0 * rule.min_part_volume:
+        return whole
+    d = hull_depth(points, hull)
+    radius = _equivalent_radius(hull.volume)
+    if np.percentile(d, 95) < rule.concavity * radius:
+        return whole  # every point near the hull surface: one convex blob
+    if np.median(d) > rule.max_solidity * radius:
+        return whole  # points fill the hull: a solid cloud, not a sampled surface
+    rng = np.random.default_rng(0)
+    sub = (
+        np.sort(rng.choice(n, rule.sample_points, replace=False)) if n > rule.sample_points else np.arange(n)
+    )
+    best = _best_partition(points[sub], d[sub], radius, rule)
+    if best is None:
+        return whole
+    # every point joins the part of its nearest sampled point
+    _, nearest = cKDTree(points[sub]).query(points, k=1)
+    labels = _refine_on_spheres(points, best[nearest])
+    out: list[np.ndarray] = []
+    for part in range(int(labels.max()) + 1):
+        idx = np.flatnonzero(labels == part)
+        out.extend(idx[sub_idx] for sub_idx in split_cluster(points[idx], rule, depth + 1))
+    return out
+
+
+def _refine_on_spheres(points: np.ndarray, labels: np.ndarray, rounds: int = 2) -> np.ndarray:
+    """Move each point to the part whose fitted sphere it lies closest to (surface distance).
+
+    Graph cuts land near, not exactly on, the neck; a point of a fruit's surface lies on that
+    fruit's sphere, which puts the boundary where the surfaces meet. A point moves only to a part
+    that one of its 8 nearest neighbours belongs to (no jumps across the cluster).
+    """
+    k = int(labels.max()) + 1
+    _, nn = cKDTree(points).query(points, k=min(9, len(points)))
+    for _ in range(rounds):
+        cost = np.full((len(points), k), np.inf)
+        for p in range(k):
+            m = labels == p
+            if m.sum() < 4:
+                return labels
+            # algebraic sphere fit: |x|^2 = 2 c.x + (r^2 - |c|^2)
+            A = np.c_[2.0 * points[m], np.ones(int(m.sum()))]
+            sol, *_ = np.linalg.lstsq(A, (points[m] ** 2).sum(axis=1), rcond=None)
+            c, r2 = sol[:3], sol[3] + sol[:3] @ sol[:3]
+            cost[:, p] = np.abs(np.linalg.norm(points - c, axis=1) - math.sqrt(max(r2, 0.0)))
+        near = np.zeros((len(points), k), dtype=bool)
+        near[np.repeat(np.arange(len(points)), nn.shape[1]), labels[nn].ravel()] = True
+        new = np.where(near, cost, np.inf).argmin(axis=1)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+    return labels
+
+
+def _hull(points: np.ndarray) -> ConvexHull | None:
+    if len(points) < 4:
+        return None
+    centred = points - points.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s[0] == 0.0 or s[2] <= 1e-9 * s[0]:
+        return None
+    try:
+        return ConvexHull(points)
+    except QhullError:
+        return None
+
+
+def _best_partition(X: np.ndarray, d: np.ndarray, radius: float, rule: _SplitRule) -> np.ndarray | None:
+    """[M] part labels of the first spectral partition (k = 2 .. max_parts) whose parts meet only
+    in concave necks, or None when none does.
+
+    The partitions cut the points' k-nearest-neighbour graph where it is narrow (spectral
+    clustering: k-means on the first k eigenvectors of the normalised graph Laplacian), so the
+    cuts follow the sampled surface and fall on the necks between fruits, whatever their sizes.
+    """
+    from scipy.sparse import coo_matrix
+    from sklearn.cluster import KMeans
+    from sklearn.manifold import spectral_embedding
+
+    k_nn = min(10, len(X) - 1)
+    _, nn = cKDTree(X).query(X, k=k_nn + 1)
+    src = np.repeat(np.arange(len(X)), k_nn)
+    dst = nn[:, 1:].ravel()
+    graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(len(X), len(X))).tocsr()
+    graph = ((graph + graph.T) > 0).astype(np.float64)
+    from scipy.sparse.csgraph import connected_components
+
+    if connected_components(graph, directed=False)[0] > 1:
+        return None  # the sample of a DBSCAN cluster is connected but for stray points
+    emb = spectral_embedding(graph, n_components=rule.max_parts, drop_first=False, random_state=0)
+    for k in range(2, rule.max_parts + 1):
+        if len(X) < k * rule.min_part_points:
+            break
+        labels = KMeans(k, n_init=3, random_state=0).fit_predict(emb[:, :k])
+        if _necks_are_concave(X, d, radius, labels, k, src, dst, rule):
+            return labels
+    return None
+
+
+def _necks_are_concave(
+    X: np.ndarray,
+    d: np.ndarray,
+    radius: float,
+    labels: np.ndarray,
+    k: int,
+    src: np.ndarray,
+    dst: np.ndarray,
+    rule: _SplitRule,
+) -> bool:
+    """Whether every part is large enough and every boundary between two parts is a concave neck.
+
+    Args:
+        X: [M, 3] points; d: [M] their depth below the cluster's hull; radius: the cluster's
+            equivalent-sphere radius; labels: [M] part of each.
+        src, dst: the k-nearest-neighbour graph of ``X`` as edge lists.
+    """
+    shell = np.empty(k)  # how deep a part's points lie below the part's own hull (its thickness)
+    for p in range(k):
+        m = labels == p
+        h = _hull(X[m]) if m.sum() >= rule.min_part_points else None
+        if h is None or h.volume < rule.min_part_volume:
+            return False
+        spread = np.sqrt(np.maximum(np.linalg.eigvalsh(np.cov(X[m].T)), 0.0))  # ascending
+        if spread[0] < rule.min_thickness * spread[2]:
+            return False  # a flat part: a leaf or stem patch, not a fruit
+        shell[p] = float(np.median(hull_depth(X[m], h)))
+    la, lb = labels[src], labels[dst]
+    cross = la != lb
+    lo, hi, ends = np.minimum(la, lb)[cross], np.maximum(la, lb)[cross], src[cross]
+    necks = 0
+    for i, j in set(zip(lo.tolist(), hi.tolist())):
+        pts = np.unique(ends[(lo == i) & (hi == j)])
+        if len(pts) < 3:
+            continue  # parts that only graze each other
+        neck = float(np.median(d[pts]))
+        if neck < rule.neck_depth * radius:
+            return False  # the parts meet on the cluster's surface: one blob cut in pieces
+        if neck < rule.neck_contrast * max(shell[i], shell[j]):
+            return False  # no deeper than the parts' own thickness: a solid blob cut through
+        necks += 1
+    return necks > 0
+
+
 # ----------------------------------------------------------------------------- clustering
 
 
@@ -265,6 +539,8 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
 
     cl, order, n = _clusters_to_noise(cl, order, ids[sizes < cfg.min_cluster_points])
     noise += n
+    if cfg.split_merged and len(order):
+        cl, order = _split_merged(Pk, cl, order, cfg)
 
     members = {int(old): Pk[cl == old] for old in order}
     hulls = {old: convex_hull_volume(pts) for old, pts in members.items()}
@@ -289,6 +565,35 @@ def phenotype(points: np.ndarray, config: PhenotypingConfig | None = None) -> Ph
         relabel[old] = new_id
     labels[kept_idx] = np.where(cl >= 0, relabel[np.maximum(cl, 0)], -1)
     return PhenotypingResult(fruits, labels, removed, noise, nonfinite, degenerate)
+
+
+def _split_merged(
+    P: np.ndarray, cl: np.ndarray, order: np.ndarray, cfg: PhenotypingConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split every cluster of ``cl`` that holds several touching fruits; new labels and the new
+    cluster order (largest first)."""
+    volumes = [convex_hull_volume(P[cl == o])[0] for o in order]
+    rule = _SplitRule(
+        concavity=cfg.split_concavity,
+        max_solidity=cfg.split_max_solidity,
+        neck_depth=cfg.split_neck_depth,
+        neck_contrast=cfg.split_neck_contrast,
+        max_parts=cfg.split_max_parts,
+        min_part_volume=cfg.split_min_part_fraction * float(np.median(volumes)),
+        min_thickness=cfg.split_min_thickness,
+        min_part_points=cfg.min_samples,
+        sample_points=cfg.split_sample_points,
+    )
+    out = cl.copy()
+    next_id = int(cl.max()) + 1
+    for o in order:
+        members = np.flatnonzero(cl == o)
+        parts = split_cluster(P[members], rule)
+        for part in parts[1:]:
+            out[members[part]] = next_id
+            next_id += 1
+    ids, sizes = np.unique(out[out >= 0], return_counts=True)
+    return out, ids[np.lexsort((ids, -sizes))]
 
 
 def _clusters_to_noise(
