@@ -28,6 +28,7 @@ import platform
 import statistics
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -251,6 +252,7 @@ def _run_part(report: dict, key: str, args: argparse.Namespace, frames: list, de
             frames, device, iterations=args.iterations, seed=args.seed, on_viewpoint=save, **kw
         )
     except Exception as e:  # a broken backend must not lose the other part's figures
+        traceback.print_exc()
         report[key] = {**report.get(key, {}), "error": f"{type(e).__name__}: {e}"}
     _write(args.json, report)
     print(_summary(key, report[key]), flush=True)

@@ -41,6 +41,15 @@ def test_script_parses():
     assert out.returncode == 0, out.stderr
 
 
+def test_embedded_python_compiles():
+    text = SCRIPT.read_text()
+    snippets = re.findall(r"<<'PYEOF'\n(.*?)\nPYEOF", text, re.S)
+    snippets += re.findall(r"\"\$PY\" -c '\n(.*?)'", text, re.S)
+    assert len(snippets) >= 5  # install fallback, env report, two builds, summary
+    for code in snippets:
+        compile(code, "gpu_check.sh", "exec")
+
+
 def test_wheels_are_small_committed_and_close_the_dependencies():
     wheels = sorted(WHEELS.glob("*.whl"))
     names = {_name(w.name.split("-")[0]) for w in wheels}
@@ -49,6 +58,8 @@ def test_wheels_are_small_committed_and_close_the_dependencies():
         "gsplat must be pure Python"
     )
     assert sum(w.stat().st_size for w in wheels) < 20 * 2**20
+    versions = {(_name(w.name.split("-")[0]), w.name.split("-")[1]) for w in wheels}
+    assert len(versions) == len(names), f"one version per package: {sorted(versions)}"
     ignored = subprocess.run(
         ["git", "check-ignore", *[str(w.relative_to(ROOT)) for w in wheels]], cwd=ROOT, capture_output=True
     )
