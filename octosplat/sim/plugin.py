@@ -17,6 +17,6 @@ def octosplat_register_executors(register):
 
 @hookimpl
 def octosplat_register_commands(subparsers):
-    from octosplat.sim.preview import add_commands
+    from octosplat.sim.commands import add_commands
 
     add_commands(subparsers)
