@@ -27,7 +27,7 @@ BUDGET=${GPU_CHECK_BUDGET:-450}
 QUICK=${GPU_CHECK_QUICK:-0}
 SITE=$WORK/site
 mkdir -p "$OUT" "$WORK"
-rm -f "$WORK"/steps.tsv "$WORK"/*.json "$WORK"/*.xml "$WORK"/pythonpath
+rm -f "$WORK"/steps.tsv "$WORK"/*.json "$WORK"/*.xml "$WORK"/pythonpath "$WORK"/gsplat_built
 export PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1
 export OCTOSPLAT_CACHE=${OCTOSPLAT_CACHE:-$WORK/cache} TORCH_EXTENSIONS_DIR=${TORCH_EXTENSIONS_DIR:-$WORK/torch_extensions}
 T0=$SECONDS
@@ -71,13 +71,18 @@ say "python: $(command -v "$PY")" | tee -a "$OUT/env.log"
 # imported from the source tree in every step (the tests import it from there too), so its
 # compiled kernels are built once; the installed copy contributes the entry points.
 export PYTHONPATH=$REPO:$SITE${PYTHONPATH:+:$PYTHONPATH}
-export PATH=$SITE/bin:$PATH
+export PATH=$PATH:$WORK/ninja/bin  # the wheel's ninja, where the machine has none
 
 install_env() {
   set -x
   rm -rf "$SITE"
   local names
-  names=$(ls gpu_wheels/*.whl | xargs -n1 basename | cut -d- -f1 | sort -u)
+  names=$(ls gpu_wheels/*.whl | xargs -n1 basename | cut -d- -f1 | grep -v -x ninja | sort -u)
+  # ninja (a binary in the wheel's scripts) in a folder of its own: a later --upgrade into
+  # $SITE replaces $SITE/bin
+  rm -rf "$WORK/ninja"
+  "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --disable-pip-version-check \
+    --find-links gpu_wheels --target "$WORK/ninja" ninja || echo "wheel ninja: not installable here"
   # by name, so pip picks the wheel built for this Python; one by one if any has none
   # shellcheck disable=SC2086
   "$PY" -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --disable-pip-version-check \
@@ -115,7 +120,7 @@ run_step env "$(allow 120 330)" bash -c install_env
   echo "== nvidia-smi"; nvidia-smi 2>&1 | head -20
   echo "== nvcc"; nvcc --version 2>&1 | tail -2
   echo "== g++"; g++ --version 2>&1 | head -1
-  echo "== ninja"; ninja --version 2>&1
+  echo "== ninja"; command -v ninja; ninja --version 2>&1
 } >>"$OUT/env.log" 2>&1
 "$PY" - "$WORK/env.json" >>"$OUT/env.log" 2>&1 <<'PYEOF'
 import json, os, platform, shutil, subprocess, sys
@@ -129,7 +134,8 @@ try:
                     gpu_multiprocessors=p.multi_processor_count)
 except Exception as e:
     info["torch_error"] = repr(e)
-for mod in ("gsplat", "octosplat", "octosplat_sgs", "pydantic", "jaxtyping", "pluggy", "numpy", "ninja"):
+info["ninja_binary"] = shutil.which("ninja")
+for mod in ("gsplat", "octosplat", "octosplat_sgs", "pydantic", "jaxtyping", "pluggy", "numpy"):
     try:
         m = __import__(mod)
         info[f"{mod}_version"] = getattr(m, "__version__", "?")
@@ -160,11 +166,12 @@ print(f"CPU kernels built in {time.time() - t:.1f} s")'
 }
 build_gsplat() {
   "$PY" -c '
-import time; t = time.time()
+import os, time; t = time.time()
 import torch
 from gsplat.cuda._backend import _C
 assert _C is not None, "gsplat found no CUDA toolkit"
 print(f"gsplat CUDA extension ready in {time.time() - t:.1f} s")
+open(os.path.join(os.environ["WORK"], "gsplat_built"), "w").write(f"{time.time() - t:.1f}")
 from octosplat.splat.rasterizer import rasterize
 from octosplat.splat.rasterizer.testing import random_scene
 scene = random_scene(100, 3, 32, 24, seed=0, dtype=torch.float32)
@@ -177,8 +184,9 @@ if [ -n "$CAP" ]; then
   LIMIT=$(allow 330 120)
   ( run_step build_cpu "$LIMIT" bash -c build_cpu ) &
   CPU_PID=$!
-  run_step build_gsplat "$LIMIT" bash -c build_gsplat && GSPLAT_OK=1
+  run_step build_gsplat "$LIMIT" bash -c build_gsplat
   wait "$CPU_PID"
+  [ -f "$WORK/gsplat_built" ] && GSPLAT_OK=1  # built, even if its first render failed
 else
   echo "no CUDA device: gsplat is not built" >>"$OUT/build.log"
   run_step build_cpu "$(allow 240 120)" bash -c build_cpu
@@ -242,11 +250,14 @@ for path in sorted(glob.glob(os.path.join(work, "junit_*.xml"))):
 if not tests["files"]:
     tests["not_run"] = "no test report (see tests.log)"
 env, bench = load("env.json"), load("bench.json")
+mark = os.path.join(work, "gsplat_built")
+compile_s = float(open(mark).read() or "nan") if os.path.exists(mark) else None
 gpu = bench.get("gpu", {}) if isinstance(bench, dict) else {}
 report = {
     "wall_seconds": wall, "budget_seconds": budget,
     "gpu_name": env.get("gpu_name"), "torch": env.get("torch"), "torch_cuda": env.get("torch_cuda"),
     "gsplat": env.get("gsplat_version"), "nvcc": env.get("nvcc"),
+    "gsplat_built": compile_s is not None, "gsplat_build_seconds": compile_s,
     "torch_cuda_arch_list": os.environ.get("TORCH_CUDA_ARCH_LIST"), "max_jobs": os.environ.get("MAX_JOBS"),
     "steps": steps, "tests": tests,
     "gpu_seconds_per_viewpoint": gpu.get("median_seconds_per_viewpoint"),
