@@ -165,9 +165,32 @@ def paired_results(runs: list[dict], comparisons: tuple[Comparison, ...] = FIXED
     return out
 
 
-def reproduction(runs: list[dict]) -> dict[str, float]:
+REPRODUCED_SECTIONS = ("backbone", "segmenter", "occupancy", "camera")
+"""Config sections that must match for a replay to reproduce its recording's live run."""
+
+
+def _sections(runs: list[dict], key: str) -> dict[str, dict | None]:
+    name, cond = key.split("@", 1)
+    out = {}
+    for r in runs:
+        if r["experiment"] == name and r["condition"] == cond:
+            out[f"row{r['row']}_rep{r['replica']}"] = (r["metrics"].get("provenance") or {}).get(
+                "section_hashes"
+            )
+    return out
+
+
+def reproduction(runs: list[dict]) -> dict[str, float | None]:
     """scene -> |F1 of the live recording run - F1 of its replay| (``hybrid`` against
-    ``sgs_ours`` under combined noise): how exactly the replay reproduces the live run."""
+    ``sgs_ours`` under combined noise): how exactly the replay reproduces the live run. None for
+    a scene whose replay maps with another backbone, segmenter, occupancy or camera config than
+    the recording ran with (a recording made with earlier defaults), where no match is expected."""
     live = per_scene(runs, f"hybrid@{COMBINED}", "f1")
     replay = per_scene(runs, f"sgs_ours@{COMBINED}", "f1")
-    return {s: abs(live[s] - replay[s]) for s in sorted(set(live) & set(replay))}
+    live_cfg, replay_cfg = _sections(runs, f"hybrid@{COMBINED}"), _sections(runs, f"sgs_ours@{COMBINED}")
+    out: dict[str, float | None] = {}
+    for s in sorted(set(live) & set(replay)):
+        a, b = live_cfg.get(s), replay_cfg.get(s)
+        same = a is not None and b is not None and all(a.get(k) == b.get(k) for k in REPRODUCED_SECTIONS)
+        out[s] = abs(live[s] - replay[s]) if same else None
+    return out

@@ -51,9 +51,23 @@ def config_hash(config: Any) -> str | None:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def section_hashes(config: Any) -> dict[str, str] | None:
+    """First 16 hex digits of the SHA-256 of each top-level section of the resolved config."""
+    if config is None:
+        return None
+    import yaml
+
+    from octosplat.config import dump_config
+
+    return {
+        k: hashlib.sha256(yaml.safe_dump(v, sort_keys=True).encode()).hexdigest()[:16]
+        for k, v in dump_config(config).items()
+    }
+
+
 def provenance(config: Any = None) -> dict[str, Any]:
-    """``commit``, ``dirty``, ``config_hash``, ``cpu``, ``cpu_count``, ``threads``, ``python``,
-    ``torch``, ``device`` and ``created`` (UTC, ISO 8601) of this process."""
+    """``commit``, ``dirty``, ``config_hash``, ``section_hashes``, ``cpu``, ``cpu_count``,
+    ``threads``, ``python``, ``torch``, ``device`` and ``created`` (UTC, ISO 8601) of this process."""
     commit = _git("rev-parse", "HEAD")
     status = _git("status", "--porcelain", "--untracked-files=no") if commit else None
     threads = device = torch_version = None
@@ -68,6 +82,7 @@ def provenance(config: Any = None) -> dict[str, Any]:
         "commit": commit,
         "dirty": None if status is None else bool(status),
         "config_hash": config_hash(config),
+        "section_hashes": section_hashes(config),
         "cpu": cpu_model(),
         "cpu_count": os.cpu_count(),
         "threads": threads,

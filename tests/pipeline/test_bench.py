@@ -159,8 +159,11 @@ def test_paired_results_pair_scenes_and_judge_targets_on_mean_or_interval():
             _run("sgs_ours", "none/none", sc, f1=0.90 + 0.01 * i),
             _run("sgs_ours", "seg/none", sc, f1=0.88 + 0.01 * i, num_gaussians=30),
             _run("sgs", "seg/none", sc, num_gaussians=100),
-            _run("hybrid", COMBINED, sc, f1=0.7),
-            _run("sgs_ours", COMBINED, sc, f1=0.7005),
+            _run("hybrid", COMBINED, sc, f1=0.7, provenance={"section_hashes": {"backbone": "a"}}),
+            _run(
+                "sgs_ours", COMBINED, sc, f1=0.7005,
+                provenance={"section_hashes": {"backbone": "a" if i < 2 else "b"}},
+            ),
         ]
     runs.append(_run("sgs_ours", "none/none", (6, 1), f1=0.5))  # unpaired: left out
     comps = (
@@ -180,7 +183,9 @@ def test_paired_results_pair_scenes_and_judge_targets_on_mean_or_interval():
     assert out["strict"]["met"] is False
     assert out["pruned"]["mean"] == pytest.approx(0.70) and out["pruned"]["met"] is True
     assert set(seg["per_scene"]) == {"row2_rep1", "row3_rep1", "row5_rep1"}
-    assert reproduction(runs) == pytest.approx({s: 0.0005 for s in ("row2_rep1", "row3_rep1", "row5_rep1")})
+    repro = reproduction(runs)
+    assert repro["row2_rep1"] == pytest.approx(0.0005) and repro["row3_rep1"] == pytest.approx(0.0005)
+    assert repro["row5_rep1"] is None  # mapped with another backbone config than it was recorded with
 
 
 def test_active_comparisons_pair_graph_and_greedy_per_scene():
