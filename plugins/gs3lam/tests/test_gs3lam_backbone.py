@@ -106,7 +106,7 @@ def test_cross_entropy_term_is_normalised_masked_and_pixel_weighted() -> None:
     )
     with torch.no_grad():
         decoder.weight.copy_(torch.randn(NUM_CLASSES, 4))
-    logits = decoder(features)
+        logits = decoder(features)
     ce = torch.nn.functional.cross_entropy(
         logits.reshape(-1, NUM_CLASSES), onehot.argmax(-1).reshape(-1), reduction="none"
     ).reshape(5, 6) / math.log(NUM_CLASSES)
@@ -122,7 +122,7 @@ def test_the_semantic_term_takes_the_robust_mapping_weights() -> None:
     frame = toy_frames(1, 64, 48, seed=3)[0]
     confidence = np.random.default_rng(0).uniform(0.2, 1.0, frame.depth.shape).astype(np.float32)
     backbone.add_frame(dataclasses.replace(frame, confidence=confidence))
-    assert float(backbone.store["features"].abs().max()) == 0.0, "robust mapping: neutral features"
+    assert float(backbone.store["features"].detach().abs().max()) == 0.0, "robust mapping: neutral features"
     backbone.store.set_values("features", torch.randn(backbone.num_gaussians, 16))
     targets = backbone.mapping_targets(0)
     terms = backbone.loss_terms(targets)
@@ -133,24 +133,27 @@ def test_the_semantic_term_takes_the_robust_mapping_weights() -> None:
     semantic = terms["semantic"]
     assert semantic.weight == mixin.config.lambda_semantic
     assert torch.equal(semantic.pixel_weight, targets.confidence**mixin.config.confidence_exponent)
-    view = backbone.render_view(backbone.keyframes[0].camera)
-    weighted = semantic.evaluate(view, targets)
-    semantic.pixel_weight = None
-    assert float(weighted) != pytest.approx(float(semantic.evaluate(view, targets)))
+    with torch.no_grad():
+        view = backbone.render_view(backbone.keyframes[0].camera)
+        weighted = semantic.evaluate(view, targets)
+        semantic.pixel_weight = None
+        assert float(weighted) != pytest.approx(float(semantic.evaluate(view, targets)))
 
 
 def test_scale_bounds_penalise_only_the_outliers() -> None:
     radii = torch.cat([torch.linspace(0.008, 0.012, 100), torch.tensor([0.05, 1e-4])])
     log_scales = torch.log(radii)[:, None].requires_grad_(True)
     big, small = scale_bound_terms(log_scales)
-    assert float(big) == pytest.approx(0.05, rel=1e-5), "the one radius above mean + 2 std"
-    assert float(small) == pytest.approx(-math.log(1e-4), rel=1e-5), "the one radius below mean - 2 std"
+    assert float(big.detach()) == pytest.approx(0.05, rel=1e-5), "the one radius above mean + 2 std"
+    assert float(small.detach()) == pytest.approx(-math.log(1e-4), rel=1e-5), (
+        "the one radius below mean - 2 std"
+    )
     (big + small).backward()
     grad = log_scales.grad[:, 0]
     assert float(grad[100]) > 0 and float(grad[101]) < 0, "shrink the big one, grow the small one"
     assert bool((grad[:100] == 0).all()), "radii within the bounds receive no gradient"
     uniform = torch.log(torch.full((10, 1), 0.01)).requires_grad_(True)
-    assert [float(t) for t in scale_bound_terms(uniform)] == [0.0, 0.0]
+    assert [float(t.detach()) for t in scale_bound_terms(uniform)] == [0.0, 0.0]
 
 
 def test_rskm_order_uses_the_newest_every_interval_and_all_keyframes_otherwise() -> None:
