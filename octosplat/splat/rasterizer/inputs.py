@@ -6,13 +6,14 @@ Every backend receives the same validated :class:`RasterInputs`; malformed argum
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import Protocol, TypeVar
 
 import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.splat.rasterizer.camera_inputs import check_tensor, validate_camera
 
 BACKENDS: tuple[str, ...] = ("auto", "cpu", "reference", "gsplat")
 
@@ -61,18 +62,73 @@ class RasterInputs:
         return int(self.features.shape[1])
 
 
-def _check_tensor(name: str, value: object) -> Tensor:
-    if not isinstance(value, Tensor):
-        raise ValidationError(name, type(value).__name__, "a torch.Tensor")
-    if not value.is_floating_point():
-        raise ValidationError(f"{name}.dtype", value.dtype, "a floating point dtype")
-    return value
+def check_means(means: object) -> tuple[Tensor, int]:
+    """Return the [N, 3] centres and N.
+
+    Raises:
+        ValidationError: on ``means`` (not a float tensor) or ``means.shape``.
+    """
+    means = check_tensor("means", means)
+    if means.ndim != 2 or means.shape[1] != 3:
+        raise ValidationError("means.shape", tuple(means.shape), "[N, 3]")
+    return means, int(means.shape[0])
 
 
-def _check_rows(name: str, value: Tensor, n: int, cols: tuple[int, ...]) -> None:
+def check_rows(name: str, value: object, n: int, cols: tuple[int, ...]) -> Tensor:
+    """Return ``value``, a float tensor of shape [n, c] with c in ``cols``.
+
+    Raises:
+        ValidationError: on ``name`` or ``name.dtype`` (not a float tensor), or on ``name.shape``,
+            listing the accepted shapes.
+    """
+    value = check_tensor(name, value)
     if value.ndim != 2 or value.shape[0] != n or value.shape[1] not in cols:
         want = " or ".join(f"[{n}, {c}]" for c in cols)
         raise ValidationError(f"{name}.shape", tuple(value.shape), want)
+    return value
+
+
+def check_opacities(opacities: object, n: int) -> Tensor:
+    """Return the [n] opacities (an [n, 1] input is flattened).
+
+    Raises:
+        ValidationError: on ``opacities`` (not a float tensor) or ``opacities.shape``.
+    """
+    opacities = check_tensor("opacities", opacities)
+    if opacities.ndim == 2 and opacities.shape[1] == 1:
+        opacities = opacities.reshape(-1)
+    if opacities.ndim != 1 or opacities.shape[0] != n:
+        raise ValidationError("opacities.shape", tuple(opacities.shape), f"[{n}] or [{n}, 1]")
+    return opacities
+
+
+def check_features(features: object, n: int) -> Tensor:
+    """Return the [n, D] features.
+
+    Raises:
+        ValidationError: on ``features`` (not a float tensor) or ``features.shape``.
+    """
+    features = check_tensor("features", features)
+    if features.ndim != 2 or features.shape[0] != n:
+        raise ValidationError("features.shape", tuple(features.shape), f"[{n}, D]")
+    return features
+
+
+def check_like_means(means: Tensor, named: dict[str, Tensor | None]) -> None:
+    """Require every tensor of ``named`` (None entries are skipped) to share the dtype and device
+    of ``means``, checked in the dict's order.
+
+    Raises:
+        ValidationError: on ``<name>.dtype`` or ``<name>.device`` of the first that differs.
+    """
+    dtype, device = means.dtype, means.device
+    for name, value in named.items():
+        if value is None:
+            continue
+        if value.dtype != dtype:
+            raise ValidationError(f"{name}.dtype", value.dtype, f"{dtype} like means")
+        if value.device != device:
+            raise ValidationError(f"{name}.device", str(value.device), f"{device} like means")
 
 
 def validate_inputs(
@@ -100,74 +156,54 @@ def validate_inputs(
     """
     if backend not in BACKENDS:
         raise ValidationError("backend", backend, f"one of {list(BACKENDS)}")
-    means = _check_tensor("means", means)
-    if means.ndim != 2 or means.shape[1] != 3:
-        raise ValidationError("means.shape", tuple(means.shape), "[N, 3]")
-    n = int(means.shape[0])
-    dtype, device = means.dtype, means.device
-    scales = _check_tensor("scales", scales)
-    _check_rows("scales", scales, n, (1, 3))
+    means, n = check_means(means)
+    scales = check_rows("scales", scales, n, (1, 3))
     if scales.shape[1] == 1:
         scales = scales.expand(n, 3)
     if quats is not None:
-        quats = _check_tensor("quats", quats)
-        _check_rows("quats", quats, n, (4,))
-    opacities = _check_tensor("opacities", opacities)
-    if opacities.ndim == 2 and opacities.shape[1] == 1:
-        opacities = opacities.reshape(-1)
-    if opacities.ndim != 1 or opacities.shape[0] != n:
-        raise ValidationError("opacities.shape", tuple(opacities.shape), f"[{n}] or [{n}, 1]")
-    features = _check_tensor("features", features)
-    if features.ndim != 2 or features.shape[0] != n:
-        raise ValidationError("features.shape", tuple(features.shape), f"[{n}, D]")
-    named = {"scales": scales, "quats": quats, "opacities": opacities, "features": features}
-    for name, value in named.items():
-        if value is None:
-            continue
-        if value.dtype != dtype:
-            raise ValidationError(f"{name}.dtype", value.dtype, f"{dtype} like means")
-        if value.device != device:
-            raise ValidationError(f"{name}.device", str(value.device), f"{device} like means")
-    viewmat = _check_tensor("viewmat", viewmat)
-    if tuple(viewmat.shape) != (4, 4):
-        raise ValidationError("viewmat.shape", tuple(viewmat.shape), "[4, 4]")
-    K = _check_tensor("K", K)
-    if tuple(K.shape) != (3, 3):
-        raise ValidationError("K.shape", tuple(K.shape), "[3, 3]")
-    viewmat = viewmat.detach().to(device=device, dtype=dtype)
-    K = K.detach().to(device=device, dtype=dtype)
-    if not bool(torch.isfinite(viewmat).all()):
-        raise ValidationError("viewmat", viewmat.tolist(), "finite values")
-    if not bool(torch.isfinite(K).all()) or float(K[0, 0]) <= 0 or float(K[1, 1]) <= 0:
-        raise ValidationError("K", K.tolist(), "finite values with fx > 0 and fy > 0")
-    for name, value in (("width", width), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-            raise ValidationError(name, value, "a positive int (pixels)")
-    near_f, far_f = float(near), float(far)
-    if not (math.isfinite(near_f) and near_f > 0):
-        raise ValidationError("near", near, "a finite value > 0 (metres)")
-    if not (far_f > near_f):
-        raise ValidationError("far", far, f"a value > near = {near_f} (metres)")
+        quats = check_rows("quats", quats, n, (4,))
+    opacities = check_opacities(opacities, n)
+    features = check_features(features, n)
+    check_like_means(means, {"scales": scales, "quats": quats, "opacities": opacities, "features": features})
+    camera = validate_camera(viewmat, K, width, height, near, far, dtype=means.dtype, device=means.device)
     inp = RasterInputs(
         means=means,
         scales=scales,
         quats=quats,
         opacities=opacities,
         features=features,
-        viewmat=viewmat,
-        K=K,
-        width=width,
-        height=height,
-        near=near_f,
-        far=far_f,
+        viewmat=camera.viewmat,
+        K=camera.K,
+        width=camera.width,
+        height=camera.height,
+        near=camera.near,
+        far=camera.far,
     )
     return screen_non_finite(inp, geometry=False)
 
 
-def screen_non_finite(inp: RasterInputs, geometry: bool) -> RasterInputs:
+class ScreenedRows(Protocol):
+    """Per-primitive tensors that :func:`screen_non_finite` reads and replaces: [N, 3] ``means``,
+    [N, S] ``scales``, [N, 4] ``quats`` (or None), [N] ``opacities``, [N, D] ``features`` and
+    the [N] bool ``screened`` mask (or None). :class:`RasterInputs` is one; so is a plugin's
+    input record for another primitive with the same fields."""
+
+    means: Tensor
+    scales: Tensor
+    quats: Tensor | None
+    opacities: Tensor
+    features: Tensor
+    screened: Tensor | None
+
+
+Rows = TypeVar("Rows", bound=ScreenedRows)
+
+
+def screen_non_finite(inp: Rows, geometry: bool) -> Rows:
     """Cull rows with a non-finite feature (and, if ``geometry``, a non-finite parameter or a zero
-    quaternion): their opacity becomes 0 and the bad values finite stand-ins, so no NaN reaches
-    an image or a gradient. Costs one reduction per tensor when everything is finite."""
+    quaternion): their opacity becomes 0 and the bad values finite stand-ins (means 0, scales 1,
+    the identity quaternion, features 0), so no NaN reaches an image or a gradient. Costs one
+    reduction per tensor when everything is finite. Updates ``inp`` in place and returns it."""
     bad = None
     if not bool(torch.isfinite(inp.features).all()):
         bad = ~torch.isfinite(inp.features).all(dim=-1)

@@ -6,13 +6,20 @@ Every backend receives the same validated :class:`SurfelInputs`; a malformed arg
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.splat.rasterizer.camera_inputs import validate_camera
+from octosplat.splat.rasterizer.inputs import (
+    check_features,
+    check_like_means,
+    check_means,
+    check_opacities,
+    check_rows,
+    screen_non_finite,
+)
 
 BACKENDS: tuple[str, ...] = ("auto", "cpu", "reference")
 
@@ -61,19 +68,6 @@ class SurfelInputs:
         return 0 if self.screened is None else int(self.screened.sum())
 
 
-def _tensor(name: str, value: object) -> Tensor:
-    if not isinstance(value, Tensor):
-        raise ValidationError(name, type(value).__name__, "a torch.Tensor")
-    if not value.is_floating_point():
-        raise ValidationError(f"{name}.dtype", value.dtype, "a floating point dtype")
-    return value
-
-
-def _rows(name: str, value: Tensor, n: int, cols: int) -> None:
-    if value.ndim != 2 or value.shape[0] != n or value.shape[1] != cols:
-        raise ValidationError(f"{name}.shape", tuple(value.shape), f"[{n}, {cols}]")
-
-
 def validate_inputs(
     means: Tensor,
     quats: Tensor,
@@ -91,78 +85,20 @@ def validate_inputs(
     """Check shapes, dtypes, devices and camera values; return the normalised arguments.
 
     Rows with a non-finite value (or a zero quaternion) are culled rather than rejected, so one
-    bad surfel never stops an optimisation nor puts NaN into an image or a gradient.
+    bad surfel never stops an optimisation nor puts NaN into an image or a gradient: opacity 0
+    (below the alpha threshold, so every backend culls them) and finite stand-ins.
 
     Raises:
         ValidationError: naming the first offending argument.
     """
     if backend not in BACKENDS:
         raise ValidationError("backend", backend, f"one of {list(BACKENDS)}")
-    means = _tensor("means", means)
-    if means.ndim != 2 or means.shape[1] != 3:
-        raise ValidationError("means.shape", tuple(means.shape), "[N, 3]")
-    n = int(means.shape[0])
-    quats = _tensor("quats", quats)
-    _rows("quats", quats, n, 4)
-    scales = _tensor("scales", scales)
-    _rows("scales", scales, n, 2)
-    opacities = _tensor("opacities", opacities)
-    if opacities.ndim == 2 and opacities.shape[1] == 1:
-        opacities = opacities.reshape(-1)
-    if opacities.ndim != 1 or opacities.shape[0] != n:
-        raise ValidationError("opacities.shape", tuple(opacities.shape), f"[{n}] or [{n}, 1]")
-    features = _tensor("features", features)
-    if features.ndim != 2 or features.shape[0] != n:
-        raise ValidationError("features.shape", tuple(features.shape), f"[{n}, D]")
-    for name, value in (
-        ("quats", quats),
-        ("scales", scales),
-        ("opacities", opacities),
-        ("features", features),
-    ):
-        if value.dtype != means.dtype:
-            raise ValidationError(f"{name}.dtype", value.dtype, f"{means.dtype} like means")
-        if value.device != means.device:
-            raise ValidationError(f"{name}.device", str(value.device), f"{means.device} like means")
-    viewmat = _tensor("viewmat", viewmat)
-    if tuple(viewmat.shape) != (4, 4):
-        raise ValidationError("viewmat.shape", tuple(viewmat.shape), "[4, 4]")
-    K = _tensor("K", K)
-    if tuple(K.shape) != (3, 3):
-        raise ValidationError("K.shape", tuple(K.shape), "[3, 3]")
-    viewmat = viewmat.detach().to(device=means.device, dtype=means.dtype)
-    K = K.detach().to(device=means.device, dtype=means.dtype)
-    if not bool(torch.isfinite(viewmat).all()):
-        raise ValidationError("viewmat", viewmat.tolist(), "finite values")
-    if not bool(torch.isfinite(K).all()) or float(K[0, 0]) <= 0 or float(K[1, 1]) <= 0:
-        raise ValidationError("K", K.tolist(), "finite values with fx > 0 and fy > 0")
-    for name, value in (("width", width), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-            raise ValidationError(name, value, "a positive int (pixels)")
-    near_f, far_f = float(near), float(far)
-    if not (math.isfinite(near_f) and near_f > 0):
-        raise ValidationError("near", near, "a finite value > 0 (metres)")
-    if not (far_f > near_f):
-        raise ValidationError("far", far, f"a value > near = {near_f} (metres)")
-    inp = SurfelInputs(means, quats, scales, opacities, features, viewmat, K, width, height, near_f, far_f)
-    return _screen_non_finite(inp)
-
-
-def _screen_non_finite(inp: SurfelInputs) -> SurfelInputs:
-    """Cull rows with a non-finite value or a zero quaternion: opacity 0 (below the alpha
-    threshold, so every backend culls them) and finite stand-ins, so no NaN reaches a gradient."""
-    good = torch.isfinite(inp.means).all(-1) & torch.isfinite(inp.scales).all(-1)
-    good &= torch.isfinite(inp.quats).all(-1) & (inp.quats.detach().square().sum(-1) > 1e-24)
-    good &= torch.isfinite(inp.opacities) & torch.isfinite(inp.features).all(-1)
-    if bool(good.all()):
-        return inp
-    keep = good[:, None]
-    unit = torch.zeros_like(inp.quats)
-    unit[:, 0] = 1.0
-    inp.means = torch.where(keep, inp.means, torch.zeros_like(inp.means))
-    inp.quats = torch.where(keep, inp.quats, unit)
-    inp.scales = torch.where(keep, inp.scales, torch.ones_like(inp.scales))
-    inp.opacities = torch.where(good, inp.opacities, torch.zeros_like(inp.opacities))
-    inp.features = torch.where(keep, inp.features, torch.zeros_like(inp.features))
-    inp.screened = ~good
-    return inp
+    means, n = check_means(means)
+    quats = check_rows("quats", quats, n, (4,))
+    scales = check_rows("scales", scales, n, (2,))
+    opacities = check_opacities(opacities, n)
+    features = check_features(features, n)
+    check_like_means(means, {"quats": quats, "scales": scales, "opacities": opacities, "features": features})
+    camera = validate_camera(viewmat, K, width, height, near, far, dtype=means.dtype, device=means.device)
+    inp = SurfelInputs(means, quats, scales, opacities, features, *camera)
+    return screen_non_finite(inp, geometry=True)
