@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -75,22 +76,34 @@ def kernel() -> Any:
 native.register_kernel("rasterizer", kernel)  # built ahead of time by `octosplat doctor --build`
 
 
-def kernel_available() -> bool:
-    """True when the kernel is built or builds now; a failure is logged once and remembered."""
+def kernel_ready(load: Callable[[], object], what: str, logger: logging.Logger = log) -> bool:
+    """True when ``load()`` returns a compiled kernel; a RuntimeError (a failed build) is logged
+    at debug level as "<what> unavailable: ..." on ``logger`` and answers False.
+
+    ``octosplat.core.native`` remembers a failed build, so asking again is cheap.
+    """
     try:
-        kernel()
+        load()
     except RuntimeError as e:
-        log.debug("CPU rasterizer kernel unavailable: %s", e)
+        logger.debug("%s unavailable: %s", what, e)
         return False
     return True
 
 
-def _f32(t: Tensor) -> Tensor:
+def kernel_available() -> bool:
+    """True when the kernel is built or builds now; a failure is logged once and remembered."""
+    return kernel_ready(kernel, "CPU rasterizer kernel")
+
+
+def as_f32(t: Tensor) -> Tensor:
+    """``t`` as a contiguous float32 tensor (what the compiled kernels take)."""
     return t.to(torch.float32).contiguous()
 
 
-def _grad_or_zeros(g: Tensor | None, like: Tensor) -> Tensor:
-    return torch.zeros_like(like) if g is None else _f32(g)
+def grad_or_zeros(g: Tensor | None, like: Tensor) -> Tensor:
+    """An incoming gradient for a kernel's backward: ``g`` in float32, or zeros like ``like``
+    where autograd passes None (the output took no part in the loss)."""
+    return torch.zeros_like(like) if g is None else as_f32(g)
 
 
 class _Project(torch.autograd.Function):
@@ -134,9 +147,9 @@ class _Project(torch.autograd.Function):
             ctx.size[1],
             radii,
             conics,
-            _grad_or_zeros(v_means2d, conics[:, :2]),
-            _grad_or_zeros(v_conics, conics),
-            _grad_or_zeros(v_depths, conics[:, 0]),
+            grad_or_zeros(v_means2d, conics[:, :2]),
+            grad_or_zeros(v_conics, conics),
+            grad_or_zeros(v_depths, conics[:, 0]),
             KERNEL_CONSTANTS,
         )
         return (
@@ -184,9 +197,9 @@ class _Composite(torch.autograd.Function):
         feats, depth = saved[6], saved[7]
         grads = kernel().composite_backward(
             *saved,
-            _grad_or_zeros(v_feats, feats),
-            _grad_or_zeros(v_depth, depth),
-            _grad_or_zeros(v_alpha, depth),
+            grad_or_zeros(v_feats, feats),
+            grad_or_zeros(v_depth, depth),
+            grad_or_zeros(v_alpha, depth),
             *ctx.size,
             KERNEL_CONSTANTS,
         )
@@ -198,14 +211,14 @@ def rasterize_cpu(inp: RasterInputs) -> RasterOutput:
     from octosplat.splat.rasterizer import RasterOutput
 
     dtype = inp.means.dtype
-    means, scales, opacities = _f32(inp.means), _f32(inp.scales), _f32(inp.opacities)
-    quats = _f32(inp.quats) if inp.quats is not None else None
-    viewmat, K = _f32(inp.viewmat), _f32(inp.K)
+    means, scales, opacities = as_f32(inp.means), as_f32(inp.scales), as_f32(inp.opacities)
+    quats = as_f32(inp.quats) if inp.quats is not None else None
+    viewmat, K = as_f32(inp.viewmat), as_f32(inp.K)
     means2d, conics, depths, radii, invalid = _Project.apply(
         means, scales, quats, opacities, viewmat, K, inp.width, inp.height, inp.near, inp.far
     )
     feats, depth, alpha = _Composite.apply(
-        means2d, conics, depths, opacities, _f32(inp.features), radii, inp.width, inp.height
+        means2d, conics, depths, opacities, as_f32(inp.features), radii, inp.width, inp.height
     )
     r = radii.amax(dim=-1) if radii.numel() else radii.new_zeros(0)
     meta = {

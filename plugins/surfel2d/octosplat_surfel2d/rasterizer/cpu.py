@@ -18,7 +18,7 @@ from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from octosplat.core import native
-from octosplat.splat.rasterizer.cpu import band_height
+from octosplat.splat.rasterizer.cpu import as_f32, band_height, grad_or_zeros, kernel_ready
 from octosplat_surfel2d.rasterizer import constants as C
 from octosplat_surfel2d.rasterizer.inputs import SurfelInputs
 
@@ -61,20 +61,7 @@ native.register_kernel(KERNEL_NAME, kernel)
 
 def kernel_available() -> bool:
     """True when the kernel is built or builds now; a failure is logged once and remembered."""
-    try:
-        kernel()
-    except RuntimeError as e:
-        log.debug("CPU surfel kernel unavailable: %s", e)
-        return False
-    return True
-
-
-def _f32(t: Tensor) -> Tensor:
-    return t.to(torch.float32).contiguous()
-
-
-def _grad(g: Tensor | None, like: Tensor) -> Tensor:
-    return torch.zeros_like(like) if g is None else _f32(g)
+    return kernel_ready(kernel, "CPU surfel kernel", log)
 
 
 class _Project(torch.autograd.Function):
@@ -118,9 +105,9 @@ class _Project(torch.autograd.Function):
             viewmat,
             K,
             boxes,
-            _grad(v_T, zeros(n, 9)),
-            _grad(v_m2, zeros(n, 2)),
-            _grad(v_n, zeros(n, 3)),
+            grad_or_zeros(v_T, zeros(n, 9)),
+            grad_or_zeros(v_m2, zeros(n, 2)),
+            grad_or_zeros(v_n, zeros(n, 3)),
         )
         return v_means, v_quats, v_scales, None, None, None, None, None, None, None
 
@@ -161,11 +148,11 @@ class _Composite(torch.autograd.Function):
         feats, norm_img, depth = saved[6], saved[7], saved[8]
         grads = kernel().composite_backward(
             *saved,
-            _grad(v_f, feats),
-            _grad(v_n, norm_img),
-            _grad(v_d, depth),
-            _grad(v_d2, depth),
-            _grad(v_a, depth),
+            grad_or_zeros(v_f, feats),
+            grad_or_zeros(v_n, norm_img),
+            grad_or_zeros(v_d, depth),
+            grad_or_zeros(v_d2, depth),
+            grad_or_zeros(v_a, depth),
             *ctx.size,
             KERNEL_CONSTANTS,
         )
@@ -182,12 +169,13 @@ def rasterize_cpu(inp: SurfelInputs) -> SurfelOutput:
     from octosplat_surfel2d.rasterizer import SurfelOutput
 
     dtype = inp.means.dtype
-    means, quats, scales, opac = _f32(inp.means), _f32(inp.quats), _f32(inp.scales), _f32(inp.opacities)
+    means, quats, scales, opac = (as_f32(t) for t in (inp.means, inp.quats, inp.scales, inp.opacities))
+    viewmat, K = as_f32(inp.viewmat), as_f32(inp.K)
     T, means2d, normals, depths, boxes = _Project.apply(
-        means, quats, scales, opac, _f32(inp.viewmat), _f32(inp.K), inp.width, inp.height, inp.near, inp.far
+        means, quats, scales, opac, viewmat, K, inp.width, inp.height, inp.near, inp.far
     )
     feats, norm_img, depth, depth2, alpha = _Composite.apply(
-        T, means2d, normals, depths, opac, _f32(inp.features), boxes, inp.width, inp.height,
+        T, means2d, normals, depths, opac, as_f32(inp.features), boxes, inp.width, inp.height,
         (float(inp.K[0, 2]), float(inp.K[1, 2])), inp.near,
     )  # fmt: skip
     distortion = torch.clamp(alpha * depth2 - depth * depth, min=0.0)
