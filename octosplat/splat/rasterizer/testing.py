@@ -1,7 +1,9 @@
 """Synthetic Gaussian scenes for the rasterizer's tests and benchmark (deterministic, seeded).
 
 ``random_scene`` scatters Gaussians around and outside a camera frustum; ``plant_row_scene``
-puts ~1 px Gaussians on a plant-row-like surface 0.4-1.0 m away (the mapping workload).
+puts ~1 px Gaussians on a plant-row-like surface 0.4-1.0 m away (the mapping workload). The
+camera and sampling helpers (``pinhole_K``, ``viewmat_looking_at``, ``frustum_points``, ...) serve
+the scene generators of plugin rasterizers too.
 """
 
 from __future__ import annotations
@@ -21,14 +23,43 @@ def pinhole_K(width: int, height: int, focal: float | None = None) -> torch.Tens
     return torch.tensor([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
 
-def _viewmat(eye: tuple[float, float, float], target: tuple[float, float, float]) -> torch.Tensor:
-    T_world_cam = look_at(np.array(eye), np.array(target))
-    return torch.from_numpy(invert(T_world_cam))
+def viewmat_looking_at(eye: tuple[float, float, float], target: tuple[float, float, float]) -> torch.Tensor:
+    """[4, 4] float64 world-to-camera transform (OpenCV axes) of a camera at ``eye`` facing ``target``."""
+    return torch.from_numpy(invert(look_at(np.array(eye), np.array(target))))
 
 
-def _to_world(p_cam: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:
+def camera_to_world(p_cam: torch.Tensor, viewmat: torch.Tensor) -> torch.Tensor:
+    """[N, 3] camera-frame points -> world frame, for the world-to-camera ``viewmat``."""
     T_world_cam = torch.linalg.inv(viewmat)
     return p_cam @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
+def uniform(g: torch.Generator, lo: float, hi: float, *shape: int) -> torch.Tensor:
+    """float64 samples of ``shape``, uniform in [lo, hi), drawn from ``g``."""
+    return lo + (hi - lo) * torch.rand(*shape, generator=g, dtype=torch.float64)
+
+
+def frustum_points(
+    g: torch.Generator,
+    n: int,
+    K: torch.Tensor,
+    width: int,
+    height: int,
+    depth_range: tuple[float, float],
+    spread: float,
+) -> torch.Tensor:
+    """[N, 3] float64 camera-frame points, metres: camera z uniform in ``depth_range``, then the
+    pixel (u, v) uniform over the image widened ``spread`` times about its centre (``spread`` > 1
+    puts some outside the view); back-projected through ``K``. Draws z, u, v from ``g`` in turn."""
+    z = uniform(g, *depth_range, n)
+    u = uniform(g, -(spread - 1) / 2 * width, (spread + 1) / 2 * width, n)
+    v = uniform(g, -(spread - 1) / 2 * height, (spread + 1) / 2 * height, n)
+    return torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], dim=-1)
+
+
+def cast_scene(scene: dict[str, Any], dtype: torch.dtype) -> dict[str, Any]:
+    """``scene`` with every tensor converted to ``dtype`` (other values as they are)."""
+    return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
 
 
 def random_scene(
@@ -53,34 +84,27 @@ def random_scene(
     """
     g = torch.Generator().manual_seed(seed)
     K = pinhole_K(width, height, focal=0.9 * width)
-    viewmat = _viewmat((0.3, -1.5, 0.8), (0.0, 0.0, 0.6))
-
-    def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:
-        return lo + (hi - lo) * torch.rand(*shape, generator=g, dtype=torch.float64)
-
-    z = uniform(*depth_range, n)
-    u = uniform(-(spread - 1) / 2 * width, (spread + 1) / 2 * width, n)
-    v = uniform(-(spread - 1) / 2 * height, (spread + 1) / 2 * height, n)
-    p_cam = torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], dim=-1)
+    viewmat = viewmat_looking_at((0.3, -1.5, 0.8), (0.0, 0.0, 0.6))
+    p_cam = frustum_points(g, n, K, width, height, depth_range, spread)
     log_lo, log_hi = math.log(scale_range[0]), math.log(scale_range[1])
     if anisotropic:
-        scales = torch.exp(uniform(log_lo, log_hi, n, 3))
+        scales = torch.exp(uniform(g, log_lo, log_hi, n, 3))
         quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
     else:
-        scales = torch.exp(uniform(log_lo, log_hi, n, 1)).expand(n, 3).clone()
+        scales = torch.exp(uniform(g, log_lo, log_hi, n, 1)).expand(n, 3).clone()
         quats = None
     scene = {
-        "means": _to_world(p_cam, viewmat),
+        "means": camera_to_world(p_cam, viewmat),
         "scales": scales,
         "quats": quats,
-        "opacities": uniform(*opacity_range, n),
+        "opacities": uniform(g, *opacity_range, n),
         "features": torch.rand(n, d, generator=g, dtype=torch.float64),
         "viewmat": viewmat,
         "K": K,
         "width": width,
         "height": height,
     }
-    return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
+    return cast_scene(scene, dtype)
 
 
 def plant_row_scene(
@@ -102,9 +126,9 @@ def plant_row_scene(
     bumps = 0.15 * torch.clamp(torch.sin(2 * math.pi * 3 * un) * torch.cos(2 * math.pi * 2 * vn), min=0)
     z = ground - bumps + 0.01 * torch.randn(n, generator=g, dtype=torch.float64)
     p_cam = torch.stack([(u - K[0, 2]) / f * z, (v - K[1, 2]) / f * z, z], dim=-1)
-    viewmat = _viewmat((0.0, -0.7, 0.6), (0.0, 0.0, 0.2))
+    viewmat = viewmat_looking_at((0.0, -0.7, 0.6), (0.0, 0.0, 0.2))
     scene = {
-        "means": _to_world(p_cam, viewmat),
+        "means": camera_to_world(p_cam, viewmat),
         "scales": (z / f)[:, None].expand(n, 3).clone(),
         "quats": None,
         "opacities": torch.full((n,), 0.5, dtype=torch.float64),
@@ -114,4 +138,4 @@ def plant_row_scene(
         "width": width,
         "height": height,
     }
-    return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
+    return cast_scene(scene, dtype)
