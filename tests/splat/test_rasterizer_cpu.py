@@ -6,9 +6,10 @@ import pytest
 import torch
 
 from octosplat.splat.rasterizer import cpu, rasterize
-from octosplat.splat.rasterizer.testing import plant_row_scene, random_scene
+from octosplat.splat.rasterizer.testing import plant_row_scene, random_scene, render_with_grads
 
 PARAMS = ("means", "scales", "quats", "opacities", "features")
+IMAGES = ("features", "depth", "alpha")
 
 
 def test_kernel_builds():
@@ -26,15 +27,7 @@ def _kernel():
 
 def _render(scene: dict, backend: str, seed: int = 0, **kw):
     """Render with grads enabled; returns (output, {name: grad}) for a weighted-sum loss."""
-    params = {k: scene[k].clone().requires_grad_(True) for k in PARAMS if scene.get(k) is not None}
-    out = rasterize(**{**scene, **params}, backend=backend, **kw)
-    g = torch.Generator().manual_seed(seed)
-    loss = sum(
-        (img * torch.rand(img.shape, generator=g, dtype=torch.float64).to(img.dtype)).sum()
-        for img in (out.features, out.depth, out.alpha)
-    )
-    loss.backward()
-    return out, {k: p.grad for k, p in params.items()}
+    return render_with_grads(rasterize, scene, PARAMS, IMAGES, backend, seed, **kw)
 
 
 def _assert_match(scene: dict, atol: float = 3e-5, grad_rtol: float = 2e-4, **kw) -> tuple:

@@ -9,6 +9,7 @@ the scene generators of plugin rasterizers too.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,42 @@ def frustum_points(
 def cast_scene(scene: dict[str, Any], dtype: torch.dtype) -> dict[str, Any]:
     """``scene`` with every tensor converted to ``dtype`` (other values as they are)."""
     return {k: (v.to(dtype) if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
+
+
+def render_with_grads(
+    render: Callable[..., Any],
+    scene: dict[str, Any],
+    params: tuple[str, ...],
+    images: tuple[str, ...],
+    backend: str,
+    seed: int = 0,
+    **kw: Any,
+) -> tuple[Any, dict[str, torch.Tensor]]:
+    """Render ``scene`` and backpropagate a random weighted sum of its images.
+
+    Args:
+        render: the rasterizer, called as ``render(**scene, backend=backend, **kw)``.
+        scene: its keyword arguments (as ``random_scene`` returns them).
+        params: names of the tensors to differentiate; each one present and not None is cloned
+            into a new leaf that requires grad.
+        images: names of the output's images in the loss, in order; image ``img`` adds
+            ``(img * w).sum()``, ``w`` uniform in [0, 1) drawn in float64 from ``seed``.
+        backend: passed to ``render``.
+        seed: seed of the weights.
+        **kw: further arguments of ``render``.
+
+    Returns:
+        (the output, {name: gradient} for every differentiated tensor).
+    """
+    leaves = {k: scene[k].clone().requires_grad_(True) for k in params if scene.get(k) is not None}
+    out = render(**{**scene, **leaves}, backend=backend, **kw)
+    g = torch.Generator().manual_seed(seed)
+    loss = sum(
+        (img * torch.rand(img.shape, generator=g, dtype=torch.float64).to(img.dtype)).sum()
+        for img in (getattr(out, name) for name in images)
+    )
+    loss.backward()
+    return out, {k: p.grad for k, p in leaves.items()}
 
 
 def random_scene(

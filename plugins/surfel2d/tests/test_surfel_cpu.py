@@ -6,6 +6,7 @@ import pytest
 import torch
 
 import octosplat.splat.rasterizer.cpu as core_cpu
+from octosplat.splat.rasterizer.testing import render_with_grads
 from octosplat_surfel2d.rasterizer import cpu, rasterize_surfels
 from octosplat_surfel2d.rasterizer.testing import plant_row_surfels, random_surfels
 
@@ -28,15 +29,7 @@ def _kernel():
 
 def _render(scene: dict, backend: str, seed: int = 0, **kw):
     """Render with grads enabled; returns (output, {name: grad}) for a random weighted-sum loss."""
-    params = {k: scene[k].clone().requires_grad_(True) for k in PARAMS}
-    out = rasterize_surfels(**{**scene, **params}, backend=backend, **kw)
-    g = torch.Generator().manual_seed(seed)
-    loss = sum(
-        (img * torch.rand(img.shape, generator=g, dtype=torch.float64).to(img.dtype)).sum()
-        for img in (getattr(out, name) for name in IMAGES)
-    )
-    loss.backward()
-    return out, {k: p.grad for k, p in params.items()}
+    return render_with_grads(rasterize_surfels, scene, PARAMS, IMAGES, backend, seed, **kw)
 
 
 def _assert_match(scene: dict, atol: float = 2e-5, grad_rtol: float = 1e-3, **kw) -> tuple:
