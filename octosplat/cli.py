@@ -172,7 +172,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from octosplat.config import load_config
     from octosplat.pipeline.replay import replay
 
-    cfg = load_config(args.config, args.set)
+    overrides = list(args.set)
+    if args.holdout_every is not None:
+        overrides.append(f"bag.holdout_every={args.holdout_every}")
+    cfg = load_config(args.config, overrides)
     out = args.out or cfg.output.dir
     _print_metrics(replay(args.bag, cfg, out), out)
     return 0
@@ -253,6 +256,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--config", required=True, help="Pipeline YAML file (its scene gives the ground truth).")
     rp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="Override a value.")
     rp.add_argument("--out", help="Run folder (default: output.dir of the config).")
+    rp.add_argument(
+        "--holdout-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="Keep every N-th frame out of mapping and report PSNR, SSIM, depth L1 and mIoU on those frames.",
+    )
     rp.set_defaults(func=cmd_replay)
 
     b = sub.add_parser("bench", help="Reproduce the paper's tables on the embedded benchmark.")

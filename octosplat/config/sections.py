@@ -155,3 +155,10 @@ class BagConfig(PluginConfig):
         "recorded ground truth with the config's scene noise, as the live simulator draws them; with "
         "topics.labels null the segmenter also draws its labels again (fixed-trajectory comparisons).",
     )
+    holdout_every: int | None = Field(
+        None,
+        ge=2,
+        description="replay keeps every N-th frame out of mapping and scores the final map at those frames "
+        "(PSNR, SSIM, depth L1 on confident fruit pixels, mIoU on labels with confidence > tau) in "
+        "metrics.json holdout; null maps every frame.",
+    )

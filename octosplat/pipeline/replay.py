@@ -7,7 +7,9 @@ with the config's segmenter. With ``bag.sensor_noise: resimulate`` a simulator r
 under the config's noise condition: colour and depth are drawn again from the recorded ground
 truth exactly as the live simulator draws them (and labels too, when ``bag.topics.labels`` is
 null), so several conditions are compared on one trajectory. The run folder gets the same outputs
-as a live run.
+as a live run. With ``bag.holdout_every: N`` every N-th frame is segmented but not mapped, and
+the final map is scored at those frames' poses against the frames themselves (metrics.json
+``holdout``; see :mod:`octosplat.pipeline.holdout`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from octosplat.core.interfaces import NoiseModelScene
 from octosplat.core.types import Frame
 from octosplat.pipeline.build import Components, build_components
 from octosplat.pipeline.evaluate import evaluate
+from octosplat.pipeline.holdout import HoldoutSet, is_held_out
 from octosplat.pipeline.mapper import Mapper, MappingLog
 from octosplat.pipeline.run import RunFolder
 from octosplat.pipeline.timing import ViewpointTiming
@@ -66,9 +69,12 @@ def replay(
             f"a scene with a sensor noise model (scene.type is {config.scene.type!r})",
         )
     record = MappingLog()
+    holdout = HoldoutSet()
+    every = bc.holdout_every
+    is_held_out(0, every)  # validates the setting before any frame is read
     t0 = time.perf_counter()
     with Mapper.from_config(config, c, segment="missing") as mapper:
-        for frame in source:
+        for index, frame in enumerate(source):
             if resimulate:
                 try:
                     frame = _resimulated(c.scene, frame, keep_labels=bc.topics.labels is not None)
@@ -76,7 +82,11 @@ def replay(
                     record.count("rejected_frames")
                     log.warning("frame %d not resimulated: %s", frame.frame_id, e)
                     continue
-            mapper.process(frame, record, ViewpointTiming(index=record.viewpoints, waypoint=-1))
+            timing = ViewpointTiming(index=record.viewpoints, waypoint=-1)
+            if is_held_out(index, every):
+                _hold_out(mapper, frame, holdout, record, timing)
+                continue
+            mapper.process(frame, record, timing)
     stats = source.stats
     record.count("rejected_frames", int(getattr(stats, "total_skipped", 0)))
     if record.viewpoints == 0:
@@ -84,7 +94,22 @@ def replay(
     if on_mapped is not None:
         on_mapped(c)
     ev = evaluate(config, c)
+    if every:
+        ev.metrics["holdout_frames"] = len(holdout)
+        ev.metrics["holdout"] = holdout.evaluate(c.backbone, config.eval.views)
     return folder.write_outputs(config, c, record, ev, time.perf_counter() - t0)
+
+
+def _hold_out(mapper: Mapper, frame: Frame, holdout: HoldoutSet, record: MappingLog, timing: Any) -> None:
+    """Segment ``frame`` if it has no labels and keep it as a held-out reference (never mapped)."""
+    if frame.labels is None:
+        try:
+            frame = mapper.segment(frame, timing)
+        except ValidationError as e:
+            record.count("rejected_frames")
+            log.warning("held-out frame %d rejected: %s", frame.frame_id, e)
+            return
+    holdout.add(frame)
 
 
 def _resimulated(scene: NoiseModelScene, frame: Frame, keep_labels: bool) -> Frame:
