@@ -9,11 +9,12 @@ from octosplat import hookimpl
 
 @hookimpl
 def octosplat_register_segmenters(register):
-    """Register the oracle, noisy-oracle, colour and pixel-classifier segmenters."""
+    """Register the oracle, noisy-oracle, colour, pixel-classifier and ONNX-model segmenters."""
     register("octosplat_segmenters.oracle:OracleSegmenter", name="oracle")
     register("octosplat_segmenters.oracle:NoisyOracleSegmenter", name="noisy_oracle")
     register("octosplat_segmenters.color:ColorSegmenter", name="color")
     register("octosplat_segmenters.pixel_classifier:PixelClassifierSegmenter", name="pixel_classifier")
+    register("octosplat_segmenters.onnx_model:OnnxSegmenter", name="onnx")
 
 
 @hookimpl
