@@ -162,11 +162,19 @@ class OnnxSegmenter(Segmenter):
         self._std = np.asarray(config.std, np.float32).reshape(1, 3, 1, 1)
 
     def _lut(self, num_classes: int) -> np.ndarray:
-        """[C] int64 project class of each model class (unmapped: background)."""
+        """[C] int64 project class of each model class (unmapped: background).
+
+        Raises:
+            ValidationError: naming ``class_map`` when it maps a class the model does not have.
+        """
+        beyond = sorted(k for k in self.config.class_map if k >= num_classes)
+        if beyond:
+            raise ValidationError(
+                "class_map", beyond, f"class indices below the model's {num_classes} output classes"
+            )
         lut = np.full(num_classes, int(SemanticClass.BACKGROUND), np.int64)
         for k, name in self.config.class_map.items():
-            if k < num_classes:
-                lut[k] = int(SemanticClass[name.upper()])
+            lut[k] = int(SemanticClass[name.upper()])
         return lut
 
     def _scores(self, rgb: np.ndarray) -> np.ndarray:

@@ -155,6 +155,14 @@ def test_bad_paths_names_and_providers_are_clear_errors(tmp_path) -> None:
         segmenter(path, providers=["NoSuchExecutionProvider"])
 
 
+def test_a_class_the_model_lacks_is_a_clear_error(tmp_path) -> None:
+    seg = OnnxSegmenter(
+        OnnxSegmenter.Config(model_path=str(make_model(tmp_path / "m.onnx")), class_map={7: "fruit"})
+    )
+    with pytest.raises(ValidationError, match=r"class_map.*7.*4 output classes"):
+        seg.segment(make_frame(stripes()))
+
+
 def test_provider_resolution() -> None:
     cpu = ["CPUExecutionProvider"]
     assert resolve_providers("auto", cpu) == cpu
