@@ -8,7 +8,10 @@ contributes its message with the same stamp, or the nearest within ``sync_tolera
 required; labels are attached when a label image matches (else the frame comes without
 segmentation, counted in ``notes``), with confidence 1 where no confidence image matches;
 ground truth is attached when all three ground-truth images match. Camera intrinsics fall back
-to the nearest ``CameraInfo`` at any time (intrinsics are constant). The pose comes from a
+to the nearest ``CameraInfo`` at any time (intrinsics are constant). Images of a ``CameraInfo``
+with non-zero plumb_bob / rational_polynomial distortion are undistorted to its pinhole ``K``
+(:mod:`octosplat.io.undistort`, counted in ``notes``); other non-zero distortion is rejected
+(``invalid camera_info.d``) and its frames are skipped (``camera_info rejected``). The pose comes from a
 ``PoseStamped`` topic or from ``/tf`` + ``/tf_static`` (``world_frame`` -> ``camera_frame``,
 interpolated). A message that cannot be decoded, a frame that does not validate, or an anchor
 without partners is skipped and counted in :attr:`BagFrameSource.stats` by reason; a bag that is
@@ -36,7 +39,7 @@ from octosplat.io.ros_messages import (
     POSE_STAMPED,
     R_BODY_OPTICAL,
     TF_MESSAGE,
-    decode_camera_info,
+    decode_camera_model,
     decode_color,
     decode_confidence,
     decode_depth,
@@ -48,6 +51,7 @@ from octosplat.io.ros_messages import (
     typestore,
 )
 from octosplat.io.tf_tree import TfTree
+from octosplat.io.undistort import Distortion, Undistorter
 
 log = logging.getLogger(__name__)
 
@@ -263,7 +267,14 @@ class BagFrameSource:
                     streams[role].add(peek_header_stamp(raw), ordinal)
                 elif role == "camera_info":
                     msg = ts.deserialize_cdr(raw, msgtype)
-                    infos.add(stamp_ns(msg.header), decode_camera_info(msg))
+                    try:
+                        model = decode_camera_model(msg)
+                    except ValidationError as e:
+                        st.skipped[f"invalid {e.field}"] += 1
+                        self._info_rejected += 1
+                        log.warning("camera_info at %d ns rejected: %s", stamp_ns(msg.header), e)
+                        continue
+                    infos.add(stamp_ns(msg.header), model)
                 elif role == "pose":
                     msg = ts.deserialize_cdr(raw, msgtype)
                     if msg.header.frame_id.lstrip("/") not in ("", self.topics.world_frame):
@@ -332,7 +343,11 @@ class BagFrameSource:
             if K is None and infos:
                 K = infos.nearest(stamp, None)
                 st.notes["camera_info nearest"] += 1
-            K = K or self.intrinsics
+            if K is None and self._info_rejected:
+                st.skipped["camera_info rejected"] += 1  # never fall back to the configured camera
+                continue
+            if K is None and self.intrinsics is not None:
+                K = (self.intrinsics, None)
             if K is None:
                 st.skipped["no camera_info"] += 1
                 continue
@@ -347,6 +362,8 @@ class BagFrameSource:
 
     def __iter__(self) -> Iterator[Frame]:
         self.stats = st = ReplayStats(salvaged=self._source.salvaged)
+        self._info_rejected = 0
+        self._undistorters: dict[tuple, Undistorter] = {}
         self._source.read_errors = 0
         roles = self._roles()
         if "color" not in roles.values():
@@ -378,7 +395,7 @@ class BagFrameSource:
         log.info("replayed %d frames from %s; skipped %s", st.frames, self.path, dict(st.skipped) or "none")
 
     def _build(self, plan, raws: dict[int, tuple[str, bytes]]) -> Frame | None:
-        stamp, parts, K, T = plan
+        stamp, parts, (K, distortion), T = plan
         ts = typestore()
         st = self.stats
         decoded: dict[str, np.ndarray] = {}
@@ -411,6 +428,11 @@ class BagFrameSource:
             st.notes["confidence missing"] += 1
         gt = None
         try:
+            if distortion is not None:
+                decoded = self._undistorted(decoded, K, distortion)
+                labels, conf = decoded.get("labels"), decoded.get("confidence")
+                if labels is not None and conf is None:
+                    conf = np.ones(labels.shape, dtype=np.float32)
             if "gt_labels" in decoded:
                 gt = self._ground_truth(decoded)
             return Frame(
@@ -429,6 +451,23 @@ class BagFrameSource:
             st.skipped[f"invalid {e.field}"] += 1
             log.debug("frame at %d ns rejected: %s", stamp, e)
             return None
+
+    def _undistorted(
+        self, decoded: dict[str, np.ndarray], K: CameraIntrinsics, distortion: Distortion
+    ) -> dict[str, np.ndarray]:
+        """The decoded images resampled to the pinhole camera ``K`` (colour bilinear, the rest nearest)."""
+        key = (K.width, K.height, K.fx, K.fy, K.cx, K.cy, distortion)
+        und = self._undistorters.get(key)
+        if und is None:
+            und = self._undistorters[key] = Undistorter(K, distortion)
+        out = dict(decoded)
+        for role, a in decoded.items():
+            if role in ("color", "gt_rgb"):
+                out[role] = und.bilinear(a, f"{role}")
+            elif role != "gt_frame_id":
+                out[role] = und.nearest(a, f"{role}")
+        self.stats.notes[f"undistorted {distortion.model}"] += 1
+        return out
 
     @staticmethod
     def _ground_truth(decoded: dict[str, np.ndarray]) -> GroundTruth:

@@ -29,6 +29,7 @@ import numpy as np
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.types import CameraIntrinsics
+from octosplat.io.undistort import Distortion
 
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
@@ -65,6 +66,7 @@ __all__ = [
     "TF_MESSAGE",
     "camera_info_msg",
     "decode_camera_info",
+    "decode_camera_model",
     "decode_color",
     "decode_confidence",
     "decode_depth",
@@ -310,11 +312,39 @@ def decode_confidence(msg: Any) -> np.ndarray:
 
 
 def decode_camera_info(msg: Any) -> CameraIntrinsics:
-    """Intrinsics of a ``sensor_msgs/CameraInfo`` (OpenCV principal point shifted by +0.5 px).
+    """Intrinsics of a ``sensor_msgs/CameraInfo`` of rectified images (principal point +0.5 px).
 
     Raises:
-        MessageError: for binning or a region of interest, or intrinsics that do not validate.
+        MessageError: for binning or a region of interest, intrinsics that do not validate, or
+            non-zero distortion coefficients (``camera_info.d``; :func:`decode_camera_model`
+            returns them instead).
     """
+    K, distortion = decode_camera_model(msg)
+    if distortion is not None:
+        raise MessageError(
+            "camera_info.d",
+            f"{[float(v) for v in msg.d]} ({msg.distortion_model})",
+            "zero distortion coefficients (rectified images); bag replay undistorts plumb_bob and "
+            "rational_polynomial images",
+        )
+    return K
+
+
+def decode_camera_model(msg: Any) -> tuple[CameraIntrinsics, Distortion | None]:
+    """Intrinsics and lens distortion (None when ``d`` is all zero) of a ``sensor_msgs/CameraInfo``.
+
+    Raises:
+        MessageError: for binning, a region of interest, intrinsics that do not validate, or
+            non-zero ``camera_info.d`` of a model other than plumb_bob / rational_polynomial.
+    """
+    try:
+        distortion = Distortion.from_camera_info(str(msg.distortion_model), np.asarray(msg.d))
+    except ValidationError as e:
+        raise MessageError(e.field, e.value, e.expected) from None
+    return _pinhole(msg), distortion
+
+
+def _pinhole(msg: Any) -> CameraIntrinsics:
     if int(msg.binning_x) > 1 or int(msg.binning_y) > 1:
         raise MessageError("camera_info.binning", (msg.binning_x, msg.binning_y), "no binning")
     if int(msg.roi.width) or int(msg.roi.height):
