@@ -50,6 +50,14 @@ FIXED_COMPARISONS: tuple[Comparison, ...] = (
     ),
     Comparison("depth noise: none/depth - none/none", "f1", "sgs_ours@none/depth", "sgs_ours@none/none"),
     Comparison(
+        "evidence-scaled semantic steps - plain Adam (seg/none)", "f1", "sgs_ours@seg/none",
+        "sgs_ours_adam@seg/none",
+    ),
+    Comparison(
+        "evidence-scaled semantic steps - plain Adam (seg/none)", "precision", "sgs_ours@seg/none",
+        "sgs_ours_adam@seg/none",
+    ),
+    Comparison(
         "ours - vanilla", "f1", f"sgs_ours@{COMBINED}", f"sgs@{COMBINED}", target=(">", 0.0, "lower")
     ),
     Comparison(
