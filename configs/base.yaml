@@ -27,9 +27,9 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   # normalises the paper's conf^2 weighting away, so one wrong low-confidence label made false
   # fruit), calibrated on row 1 on one fixed trajectory (docs/robustness.md): seg/none F1 0.614 ->
   # 0.666 (precision 0.761 -> 0.978), none/none 0.823 -> 0.816, Gaussians 316k -> 222k; plain Adam
-  # at 0.02 gave 0.591. Checked on rows 2, 3, 5 (fixed protocol, `octosplat bench --protocol fixed`,
-  # paired against plain Adam at 2.5e-3 on the same frames): seg/none F1 +0.056 (95% t interval
-  # +0.036 to +0.077, n = 3), precision +0.25, recall -0.013, 89k fewer Gaussians. SGS-SLAM's
+  # at 0.02 gave 0.591. Checked on rows 2, 3, 5, 6 (fixed protocol, `octosplat bench --protocol
+  # fixed`, paired against plain Adam at 2.5e-3 on the same frames): seg/none F1 +0.062 (95% t
+  # interval +0.041 to +0.083, n = 4), precision +0.26 (+0.11 to +0.40). SGS-SLAM's
   # settings: --set backbone.lr.semantics=2.5e-3 and
   # backbone.mixins=[{type: robust_mapping, evidence_steps: false}, background_pruning].
 
