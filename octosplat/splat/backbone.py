@@ -200,6 +200,17 @@ class MappingStats:
     pruned: int = 0
 
 
+def standard_prune_rule(store: GaussianStore, pruning: PruningConfig, scene_radius: float | None) -> Tensor:
+    """[N] bool: SplaTAM / SGS-SLAM's standard pruning of a store with ``logit_opacities`` [N] and
+    ``log_scales`` [N, K]: opacity below ``pruning.min_opacity``, or (once the scene radius is
+    known) a largest scale above ``pruning.max_scale_ratio`` times the scene radius."""
+    mask = torch.sigmoid(store["logit_opacities"].detach()) < pruning.min_opacity
+    if scene_radius is not None:
+        largest = torch.exp(store["log_scales"].detach()).amax(dim=1)
+        mask |= largest > pruning.max_scale_ratio * scene_radius
+    return mask
+
+
 # ----------------------------------------------------------------------------- base class
 
 

@@ -53,7 +53,7 @@ from torch import Tensor
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import PluginConfig
 from octosplat.core.types import NUM_CLASSES
-from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, LossWeights
+from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, LossWeights, standard_prune_rule
 from octosplat.splat.contract import ExtraParameters, LossTerm, MappingTargets, RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
 from octosplat.splat.rasterizer import rasterize
@@ -371,12 +371,9 @@ class GS3LAMBackbone(GaussianBackbone):
 
     # ------------------------------------------------------------------ pruning and export
     def standard_prune_mask(self) -> Tensor:
-        p = self.config.pruning
-        s = self.store
-        mask = torch.sigmoid(s["logit_opacities"].detach()) < p.min_opacity
+        mask = standard_prune_rule(self.store, self.config.pruning, self.scene_radius)
         if self.scene_radius is not None:
-            radius = torch.exp(s["log_scales"].detach()).amax(dim=1)
-            mask |= radius > p.max_scale_ratio * self.scene_radius
+            radius = torch.exp(self.store["log_scales"].detach()).amax(dim=1)
             mask |= radius < self.config.min_scale_ratio * self.scene_radius
         return mask
 

@@ -28,7 +28,7 @@ from pydantic import Field
 from torch import Tensor
 
 from octosplat.core.interfaces import PluginConfig
-from octosplat.splat.backbone import BackboneConfig, GaussianBackbone
+from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, standard_prune_rule
 from octosplat.splat.contract import MappingTargets, RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
 from octosplat.splat.rasterizer import rasterize
@@ -128,13 +128,7 @@ class SGSBackbone(GaussianBackbone):
         return self.encoding.distance(self.store["semantics"].detach(), label)
 
     def standard_prune_mask(self) -> Tensor:
-        p = self.config.pruning
-        s = self.store
-        mask = torch.sigmoid(s["logit_opacities"].detach()) < p.min_opacity
-        if self.scene_radius is not None:
-            radius = torch.exp(s["log_scales"].detach()).amax(dim=1)
-            mask |= radius > p.max_scale_ratio * self.scene_radius
-        return mask
+        return standard_prune_rule(self.store, self.config.pruning, self.scene_radius)
 
     def ply_fields(self) -> dict[str, np.ndarray]:
         s = self.store

@@ -49,7 +49,7 @@ from torch import Tensor
 from torch.nn import functional as F
 
 from octosplat.core.interfaces import PluginConfig
-from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, LossWeights
+from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, LossWeights, standard_prune_rule
 from octosplat.splat.contract import LossTerm, MappingTargets, RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
 from octosplat.splat.rasterizer.reference import quat_to_rotmat
@@ -248,13 +248,7 @@ class SurfelBackbone(GaussianBackbone):
         return quat_to_rotmat(self.store["quats"].detach())[:, :, 2]
 
     def standard_prune_mask(self) -> Tensor:
-        p = self.config.pruning
-        s = self.store
-        mask = torch.sigmoid(s["logit_opacities"].detach()) < p.min_opacity
-        if self.scene_radius is not None:
-            largest = torch.exp(s["log_scales"].detach()).amax(dim=1)
-            mask |= largest > p.max_scale_ratio * self.scene_radius
-        return mask
+        return standard_prune_rule(self.store, self.config.pruning, self.scene_radius)
 
     def ply_fields(self) -> dict[str, np.ndarray]:
         s = self.store
