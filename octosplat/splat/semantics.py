@@ -1,7 +1,8 @@
 """Semantic colour encoding of the SGS-style backbones: class colours, neutral value, probabilities.
 
 Maps class ids to the 3-channel "semantic colour" the Gaussians carry and back to class
-probabilities. It knows nothing about Gaussians or rendering; backbones and mixins call it.
+probabilities; :class:`ColorSemantics` gives the colour backbones their contract's semantic methods
+from it. It knows nothing about rendering.
 
 The encoding follows the paper authors' SGS-SLAM-derived code:
 
@@ -126,3 +127,35 @@ class SemanticColorEncoding:
 
 DEFAULT_ENCODING = SemanticColorEncoding()
 """The encoding of the paper authors' code (background black, fruit red, leaf green)."""
+
+
+class ColorSemantics:
+    """The semantic methods of the backbone contract for a backbone whose ``semantics`` store field
+    [N, 3] holds semantic colours in :attr:`encoding` (SGS, surfel2d), written once.
+
+    Put it before :class:`~octosplat.splat.backbone.GaussianBackbone` in the bases; it reads the
+    backbone's ``store`` and ``device``.
+    """
+
+    encoding: SemanticColorEncoding = DEFAULT_ENCODING
+
+    def semantic_target(self, targets) -> Tensor:  # noqa: ANN001 - MappingTargets
+        """[H, W, 3] the keyframe's labels as semantic colours."""
+        return self.encoding.encode(targets.labels)
+
+    def semantic_probs(self) -> Tensor:
+        """[N, C] class probabilities of the Gaussians' semantic colours."""
+        return self.encoding.probabilities(self.store["semantics"].detach())
+
+    def rendered_semantic_probs(self, semantics: Tensor) -> Tensor:
+        """[H, W, C] class probabilities of a rendered semantic-colour image [H, W, 3]."""
+        return self.encoding.probabilities(semantics)
+
+    def neutral_semantics(self, n: int) -> Tensor:
+        """[n, 3] neutral colours (uniform class probabilities)."""
+        return self.encoding.neutral_colors(n, self.device)
+
+    def semantic_distance(self, label: int) -> Tensor:
+        """[N] L2 distance of the (clamped) semantic colour to the colour of ``label`` over
+        sqrt(3), the paper authors' background-pruning rule."""
+        return self.encoding.distance(self.store["semantics"].detach(), label)

@@ -29,10 +29,10 @@ from torch import Tensor
 
 from octosplat.core.interfaces import PluginConfig
 from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, standard_prune_rule
-from octosplat.splat.contract import MappingTargets, RenderedView
+from octosplat.splat.contract import RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
 from octosplat.splat.rasterizer import rasterize
-from octosplat.splat.semantics import DEFAULT_ENCODING, SemanticColorEncoding
+from octosplat.splat.semantics import ColorSemantics
 from octosplat.splat.store import FieldSpec
 
 
@@ -53,7 +53,7 @@ class SGSConfig(BackboneConfig):
     lr: SGSLearningRates = Field(default_factory=SGSLearningRates, description="Learning rates per field.")
 
 
-class SGSBackbone(GaussianBackbone):
+class SGSBackbone(ColorSemantics, GaussianBackbone):
     """Isotropic semantic Gaussians mapped from posed RGB-D-semantic frames (SGS-SLAM without
     tracking); compose with ``robust_mapping`` and ``background_pruning`` for the paper's method."""
 
@@ -61,7 +61,6 @@ class SGSBackbone(GaussianBackbone):
     Config = SGSConfig
     semantic_key = "semantics"
     depth_convention = "accumulated"
-    encoding: SemanticColorEncoding = DEFAULT_ENCODING
 
     def fields(self) -> dict[str, FieldSpec]:
         lr = self.config.lr
@@ -109,23 +108,6 @@ class SGSBackbone(GaussianBackbone):
         return RenderedView(
             rgb=out.features[..., :3], depth=out.depth, alpha=out.alpha, semantics=out.features[..., 3:]
         )
-
-    def semantic_target(self, targets: MappingTargets) -> Tensor:
-        return self.encoding.encode(targets.labels)
-
-    def semantic_probs(self) -> Tensor:
-        return self.encoding.probabilities(self.store["semantics"].detach())
-
-    def rendered_semantic_probs(self, semantics: Tensor) -> Tensor:
-        return self.encoding.probabilities(semantics)
-
-    def neutral_semantics(self, n: int) -> Tensor:
-        return self.encoding.neutral_colors(n, self.device)
-
-    def semantic_distance(self, label: int) -> Tensor:
-        """[N] L2 distance of the (clamped) semantic colour to the colour of ``label`` over
-        sqrt(3), the paper authors' background-pruning rule."""
-        return self.encoding.distance(self.store["semantics"].detach(), label)
 
     def standard_prune_mask(self) -> Tensor:
         return standard_prune_rule(self.store, self.config.pruning, self.scene_radius)

@@ -53,7 +53,7 @@ from octosplat.splat.backbone import BackboneConfig, GaussianBackbone, LossWeigh
 from octosplat.splat.contract import LossTerm, MappingTargets, RenderedView
 from octosplat.splat.keyframes import Camera, Keyframe
 from octosplat.splat.rasterizer.reference import quat_to_rotmat
-from octosplat.splat.semantics import DEFAULT_ENCODING, SemanticColorEncoding
+from octosplat.splat.semantics import ColorSemantics
 from octosplat.splat.store import FieldSpec
 from octosplat_surfel2d.initialization import depth_normals, rotmat_to_quat, surfel_frames
 from octosplat_surfel2d.losses import normal_consistency_map
@@ -129,7 +129,7 @@ def map_mean(
     return torch.where(mask, values, values.new_zeros(())).sum() / mask.sum().clamp(min=1)
 
 
-class SurfelBackbone(GaussianBackbone):
+class SurfelBackbone(ColorSemantics, GaussianBackbone):
     """Semantic 2D Gaussian surfels mapped from posed RGB-D-semantic frames (2DGS without its
     SfM initialisation, with SGS-SLAM's per-pixel growth and losses); compose with
     ``robust_mapping`` and ``background_pruning`` for the paper's method."""
@@ -139,7 +139,6 @@ class SurfelBackbone(GaussianBackbone):
     config: SurfelConfig
     semantic_key = "semantics"
     depth_convention = "accumulated"
-    encoding: SemanticColorEncoding = DEFAULT_ENCODING
 
     def fields(self) -> dict[str, FieldSpec]:
         lr = self.config.lr
@@ -224,23 +223,6 @@ class SurfelBackbone(GaussianBackbone):
             w.distortion, "distortion", None, alpha=None, mask=targets.valid_depth, fn=map_mean
         )
         return terms
-
-    def semantic_target(self, targets: MappingTargets) -> Tensor:
-        return self.encoding.encode(targets.labels)
-
-    def semantic_probs(self) -> Tensor:
-        return self.encoding.probabilities(self.store["semantics"].detach())
-
-    def rendered_semantic_probs(self, semantics: Tensor) -> Tensor:
-        return self.encoding.probabilities(semantics)
-
-    def neutral_semantics(self, n: int) -> Tensor:
-        return self.encoding.neutral_colors(n, self.device)
-
-    def semantic_distance(self, label: int) -> Tensor:
-        """[N] L2 distance of the (clamped) semantic colour to the colour of ``label`` over
-        sqrt(3), the paper authors' background-pruning rule (as SGS)."""
-        return self.encoding.distance(self.store["semantics"].detach(), label)
 
     def surfel_normals(self) -> Tensor:
         """[N, 3] unit disk normals in the world frame (the rotation's third column; the sign is
