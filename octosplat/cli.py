@@ -207,6 +207,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_new_plugin_backbone(args: argparse.Namespace) -> int:
+    """Write a pip-installable backbone plugin that maps and passes the conformance kit."""
+    from octosplat.scaffold import new_backbone_plugin
+
+    folder = new_backbone_plugin(args.name, args.dir)
+    print(f"wrote {folder}")
+    print(f"  pip install -e {folder}  &&  python -m octosplat.splat.conformance {args.name}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, including sub-commands added by plugins."""
     parser = argparse.ArgumentParser(
@@ -305,6 +315,13 @@ def build_parser() -> argparse.ArgumentParser:
     doc = sub.add_parser("doctor", help="Check the environment; --build compiles the CPU kernels.")
     doc.add_argument("--build", action="store_true", help="Compile every CPU kernel now.")
     doc.set_defaults(func=cmd_doctor)
+
+    new = sub.add_parser("new-plugin", help="Write a new plugin distribution to start from.")
+    nsub = new.add_subparsers(dest="plugin_kind", metavar="KIND", required=True)
+    nbb = nsub.add_parser("backbone", help="A splatting backbone that maps and passes the conformance kit.")
+    nbb.add_argument("name", metavar="NAME", help="Its registry name (YAML backbone.type), e.g. my_blobs.")
+    nbb.add_argument("--dir", help="Folder to write (default: ./octosplat-NAME); must not exist yet.")
+    nbb.set_defaults(func=cmd_new_plugin_backbone)
 
     from octosplat.plugins import get_registry
 
