@@ -8,7 +8,10 @@ on loopback only; anything wider is an explicit config choice.
 
 Messages of one frame share a header stamp; a frame is emitted once colour, depth, camera info
 and pose with the same stamp (within ``sync_tolerance``) have arrived. Corrupt messages and
-frames that fail validation are dropped and counted in :attr:`ZenohTransport.stats`.
+frames that fail validation are dropped and counted in :attr:`ZenohTransport.stats`, and so are
+messages larger than ``max_payload_bytes`` (never decoded). Payloads are only ever parsed as CDR,
+never unpickled. Links may use TLS and user/password authentication
+(:mod:`octosplat.transport.zenoh_security`).
 
 Out go joint goals (``trajectory_msgs/JointTrajectory``), the mobile base's goal pose
 (``geometry_msgs/PoseStamped``), a status string and, at the end of a run, the fruit table and
@@ -25,7 +28,7 @@ from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from octosplat.core.errors import PluginError
 from octosplat.core.interfaces import BuildContext, Transport
@@ -39,6 +42,7 @@ from octosplat.transport.assembly import (
     decode_joint_goal,
     joint_trajectory_cdr,
 )
+from octosplat.transport.zenoh_security import ZenohAuth, ZenohTls, check_endpoints, security_settings
 
 log = logging.getLogger(__name__)
 
@@ -53,11 +57,19 @@ def topic_key(namespace: str, topic: str) -> str:
 
 
 def open_session(
-    mode: str, connect: Sequence[str], listen: Sequence[str], multicast_scouting: bool = False
+    mode: str,
+    connect: Sequence[str],
+    listen: Sequence[str],
+    multicast_scouting: bool = False,
+    tls: ZenohTls | None = None,
+    auth: ZenohAuth | None = None,
 ) -> Any:
-    """A Zenoh session with explicit endpoints (no multicast discovery unless asked).
+    """A Zenoh session with explicit endpoints (no multicast discovery unless asked), its
+    ``tls/`` links and authentication set from ``tls`` and ``auth``.
 
     Raises:
+        ValidationError: naming the ``transport.tls`` / ``transport.auth`` field of a missing
+            file or password variable, or endpoints that do not match the certificates.
         PluginError: naming the endpoints when the session cannot be opened (e.g. the listen
             port is taken).
     """
@@ -68,6 +80,8 @@ def open_session(
     zc.insert_json5("connect/endpoints", json.dumps(list(connect)))
     zc.insert_json5("listen/endpoints", json.dumps(list(listen)))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast_scouting)))
+    for key, value in security_settings(tls, auth, connect, listen).items():
+        zc.insert_json5(key, json.dumps(value))
     try:
         return zenoh.open(zc)
     except Exception as e:  # zenoh raises its own ZError
@@ -104,11 +118,30 @@ class ZenohTransport(Transport):
             description="Seconds a goal waits for a subscriber on its key (the bridge or the robot) "
             "before it is refused.",
         )
+        tls: ZenohTls | None = Field(
+            None, description="Certificates of tls/ endpoints (Zenoh's transport/link/tls keys); null: none."
+        )
+        auth: ZenohAuth | None = Field(
+            None, description="User/password authentication (Zenoh's transport/auth/usrpwd keys); null: none."
+        )
+        max_payload_bytes: int = Field(
+            16 * 2**20,
+            ge=1024,
+            description="Largest message accepted (bytes); larger ones are counted and dropped undecoded "
+            "(16 MiB: 1080p RGB or 32FC1 depth).",
+        )
+
+        @model_validator(mode="after")
+        def _endpoints_match_tls(self) -> ZenohTransport.Config:
+            check_endpoints(self.tls, self.connect, self.listen)
+            return self
 
     def __init__(self, config: Config | None = None, context: BuildContext | None = None) -> None:
         super().__init__(config or self.Config(), context)
         cfg = self.config
-        self.session = open_session(cfg.mode, cfg.connect, cfg.listen, cfg.multicast_scouting)
+        self.session = open_session(
+            cfg.mode, cfg.connect, cfg.listen, cfg.multicast_scouting, tls=cfg.tls, auth=cfg.auth
+        )
         self.assembler = FrameAssembler(
             cfg.sync_tolerance, cfg.expect_labels, cfg.max_pending, cfg.max_frames
         )
@@ -157,7 +190,18 @@ class ZenohTransport(Transport):
         return transport_counters(self)
 
     def _handler(self, role: str):
+        limit = self.config.max_payload_bytes
+
         def on_sample(sample: Any) -> None:  # runs on a Zenoh thread: no Zenoh calls here
+            size = len(sample.payload)
+            if size > limit:  # counted and dropped before it is copied or parsed
+                self.stats[f"invalid {role}.payload_bytes"] += 1
+                if self.stats[f"invalid {role}.payload_bytes"] == 1:
+                    log.warning(
+                        "dropping %d-byte messages on %s: more than transport.max_payload_bytes = %d",
+                        size, sample.key_expr, limit,
+                    )
+                return
             self.assembler.add(role, sample.payload.to_bytes())
 
         return on_sample
