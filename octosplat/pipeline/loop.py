@@ -114,8 +114,8 @@ class ActiveLoop:
     Args:
         config: the validated pipeline config.
         components: its built parts (:func:`~octosplat.pipeline.build.build_components`).
-        on_viewpoint: called after every successful viewpoint with ``(state, timing)``;
-            the run folder uses it to checkpoint and to record.
+        on_viewpoint: called after every successful viewpoint with ``(loop, frame, timing)``;
+            the run folder uses it to checkpoint, to record and to update a viewer.
         progress: an object with ``update(state, timing, total)`` (a progress bar), or None.
     """
 
@@ -125,6 +125,10 @@ class ActiveLoop:
         self.on_viewpoint = on_viewpoint
         self.progress = progress
         self.state = LoopState()
+        self.last_plan: Any = None
+        """The :class:`~octosplat.planning.selection.PlanStepResult` of the latest planning step
+        (scored candidates, frontiers, chosen viewpoints), or None before the first; not
+        checkpointed."""
         all_waypoints = self.c.scene.base_waypoints()
         wanted = config.mission.waypoints
         if wanted is None:
@@ -193,6 +197,7 @@ class ActiveLoop:
             )
         for vp in result.viewpoints:
             vp.T_world_base = np.asarray(T_world_base, dtype=np.float64)
+        self.last_plan = result
         log.debug("plan: %s -> %d viewpoints", result.counts, len(result.viewpoints))
         return list(result.viewpoints)
 

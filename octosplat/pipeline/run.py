@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -225,6 +226,7 @@ def run(
     record: str | None = None,
     progress: bool | None = None,
     stop_after: int | None = None,
+    observers: Sequence[Callable[[ActiveLoop, Any, Any], None]] = (),
 ) -> dict:
     """Run the active-mapping mission and write its folder; returns the metrics.
 
@@ -236,6 +238,8 @@ def run(
         progress: show a progress bar (default: ``config.output.progress`` on a terminal).
         stop_after: stop after this many viewpoints without writing outputs (for tests of
             crash recovery; the checkpoint stays).
+        observers: called after every viewpoint, once it is checkpointed, with
+            ``(loop, frame, timing)`` (e.g. :class:`octosplat.view.observer.ViewerObserver`).
     """
     if resume:
         if out_dir is None:
@@ -249,7 +253,7 @@ def run(
         folder.start(config)
     c = build_components(config, folder.dir)
     try:  # the transport's sessions and threads end with the run, whatever happens
-        return _run_built(config, c, folder, resume, record, progress, stop_after)
+        return _run_built(config, c, folder, resume, record, progress, stop_after, tuple(observers))
     finally:
         c.transport.close()
 
@@ -262,6 +266,7 @@ def _run_built(
     record: str | None,
     progress: bool | None,
     stop_after: int | None,
+    observers: tuple = (),
 ) -> dict:
     bar = _progress(config, progress)
     taken = [0]
@@ -271,6 +276,8 @@ def _run_built(
             folder.recorder.write(frame)
         if config.output.checkpoint:
             folder.checkpoint(mapper)
+        for observe in observers:
+            observe(mapper, frame, timing)
         taken[0] += 1
         if stop_after is not None and taken[0] >= stop_after:
             raise _Stop()
