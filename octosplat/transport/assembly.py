@@ -2,14 +2,17 @@
 
 Shared by every transport that receives the standard camera topics (Zenoh, ROS 2): each
 message arrives as raw CDR bytes with its role (colour, depth, camera info, pose, and
-optionally labels and confidence); once a stamp has every required role, the frame is decoded,
-validated and queued. Corrupt messages and invalid frames are dropped and counted.
+optionally labels and confidence). Each message is decoded and validated as it arrives; once a
+stamp has every required role, the frame is built and queued, in stamp order and each stamp
+once. Corrupt, truncated and invalid messages, invalid frames, duplicated frames and frames older
+than the newest one passed on are dropped and counted by reason (:class:`FrameAssembler`).
 """
 
 from __future__ import annotations
 
+import logging
 import threading
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from collections.abc import Iterator
 from typing import Any
 
@@ -41,6 +44,10 @@ ROLES = {  # role -> (message type, decoder)
     "pose": ("geometry_msgs/msg/PoseStamped", lambda m: decode_pose(m.pose)),
 }
 REQUIRED = ("color", "depth", "camera_info", "pose")
+LOG_EVERY = 100
+"""A rejection reason is logged the first time and then every this many times."""
+
+log = logging.getLogger(__name__)
 
 
 class CameraStreamConfig(PluginConfig):
@@ -79,69 +86,124 @@ class CameraStreamConfig(PluginConfig):
 class FrameAssembler:
     """Collects CDR messages by stamp and emits validated frames (thread-safe).
 
+    Each message is decoded and validated as it arrives, so a corrupt or truncated copy on a
+    topic never spoils the good message of the same stamp: it is rejected on its own and
+    counted by role and reason in :attr:`stats` (``corrupt <role>``: the bytes do not decode as
+    the role's message type, truncated ones included; ``invalid <field>``: decoded, but the
+    value fails validation). A second message of a role a pending stamp already has is dropped
+    (``duplicate_messages``; the first one is kept).
+
+    Frames leave in stamp order, each stamp once: a completed frame whose stamp was already
+    passed on is dropped (``duplicate_frames``), and so is one older than the newest frame
+    passed on (``stale_frames``; the mapper never goes back in time). :meth:`reset_order`
+    forgets the stamps passed on (a restarted robot whose clock starts over).
+
     Args:
         sync_tolerance: seconds two stamps may differ and still belong to one frame.
         expect_labels: wait for labels and confidence too (frames segmented upstream).
         max_pending: incomplete stamps kept before the oldest is dropped.
         max_frames: complete frames buffered before the oldest is dropped (newest wins).
+        remember: stamps passed on that are remembered to recognise duplicates.
     """
 
     def __init__(
-        self, sync_tolerance: float, expect_labels: bool = False, max_pending: int = 16, max_frames: int = 4
+        self,
+        sync_tolerance: float,
+        expect_labels: bool = False,
+        max_pending: int = 16,
+        max_frames: int = 4,
+        remember: int = 64,
     ) -> None:
         self.stats: Counter[str] = Counter()
         self._tol = int(round(sync_tolerance * 1e9))
         self._wanted = REQUIRED + (("labels", "confidence") if expect_labels else ())
         self._max_pending = max_pending
         self._lock = threading.Lock()
-        self._pending: OrderedDict[int, dict[str, bytes]] = OrderedDict()
+        self._pending: OrderedDict[int, dict[str, Any]] = OrderedDict()
+        self._used: deque[int] = deque(maxlen=remember)
+        self._newest: int | None = None
         self._frames = FrameQueue(max_frames)
         self._count = 0
 
     def add(self, role: str, raw: bytes) -> None:
-        """Take one CDR message of ``role`` (see :data:`ROLES`)."""
-        try:
-            stamp = peek_header_stamp(raw)
-        except ValidationError:
-            self.stats["corrupt"] += 1
+        """Take one CDR message of ``role`` (see :data:`ROLES`); a message that does not
+        decode or validate is counted and dropped, never raised."""
+        decoded = self._decode(role, raw)
+        if decoded is None:
             return
+        stamp, value = decoded
         with self._lock:
             key = next((s for s in self._pending if abs(s - stamp) <= self._tol), stamp)
             parts = self._pending.setdefault(key, {})
-            parts[role] = raw
+            if role in parts:
+                self.stats["duplicate_messages"] += 1
+                return
+            parts[role] = value
             if not all(r in parts for r in self._wanted):
                 while len(self._pending) > self._max_pending:
                     self._pending.popitem(last=False)
                     self.stats["incomplete_dropped"] += 1
                 return
             del self._pending[key]
+            if any(abs(s - key) <= self._tol for s in self._used):
+                self._count_drop("duplicate_frames", key)
+                return
+            if self._newest is not None and key < self._newest:
+                self._count_drop("stale_frames", key)
+                return
             frame = self._build(key, parts)
-        if frame is None:
-            return
+            if frame is None:
+                return
+            self._used.append(key)
+            self._newest = key
         dropped = self._frames.put(frame)
         if dropped:
             self.stats["frames_dropped"] += dropped
 
-    def _build(self, stamp: int, parts: dict[str, bytes]) -> Frame | None:
-        ts = typestore()
-        decoded: dict[str, Any] = {}
-        for role, raw in parts.items():
-            msgtype, decode = ROLES[role]
-            try:
-                decoded[role] = decode(ts.deserialize_cdr(raw, msgtype))
-            except ValidationError as e:
-                self.stats[f"invalid {e.field}"] += 1
-                return None
-            except Exception:  # noqa: BLE001 - corrupt CDR raises many kinds of errors
-                self.stats[f"corrupt {role}"] += 1
-                return None
-        labels, conf = decoded.get("labels"), decoded.get("confidence")
+    def reset_order(self) -> None:
+        """Forget the stamps passed on: the next complete frame is taken whatever its stamp."""
+        with self._lock:
+            self._used.clear()
+            self._newest = None
+
+    def _decode(self, role: str, raw: bytes) -> tuple[int, Any] | None:
+        """``(stamp ns, decoded value)`` of one message, or None (counted) when it is rejected."""
+        msgtype, decode = ROLES[role]
+        try:
+            stamp = peek_header_stamp(raw)
+        except ValidationError as e:  # the header itself does not read: corrupt or truncated
+            self._reject(f"corrupt {role}", e)
+            return None
+        try:
+            return stamp, decode(typestore().deserialize_cdr(raw, msgtype))
+        except ValidationError as e:
+            self._reject(f"invalid {e.field}", e)
+        except Exception as e:  # noqa: BLE001 - corrupt CDR raises many kinds of errors
+            self._reject(f"corrupt {role}", e)
+        return None
+
+    def _reject(self, reason: str, error: Exception) -> None:
+        with self._lock:
+            self.stats[reason] += 1
+            n = self.stats[reason]
+        if n == 1 or n % LOG_EVERY == 0:
+            log.warning("message rejected (%s, %d so far): %s: %s", reason, n, type(error).__name__, error)
+
+    def _count_drop(self, reason: str, stamp: int) -> None:
+        self.stats[reason] += 1
+        n = self.stats[reason]
+        if n == 1 or n % LOG_EVERY == 0:
+            what = "already passed on" if reason == "duplicate_frames" else "older than the newest frame"
+            log.warning("frame at stamp %d dropped (%s, %d so far): %s", stamp, reason, n, what)
+
+    def _build(self, stamp: int, parts: dict[str, Any]) -> Frame | None:
+        labels, conf = parts.get("labels"), parts.get("confidence")
         try:
             frame = Frame(
-                rgb=decoded["color"],
-                depth=decoded["depth"],
-                intrinsics=decoded["camera_info"],
-                T_world_cam=decoded["pose"],
+                rgb=parts["color"],
+                depth=parts["depth"],
+                intrinsics=parts["camera_info"],
+                T_world_cam=parts["pose"],
                 timestamp=stamp / 1e9,
                 labels=labels if conf is not None else None,
                 confidence=conf if labels is not None else None,
@@ -150,6 +212,9 @@ class FrameAssembler:
             )
         except ValidationError as e:
             self.stats[f"invalid {e.field}"] += 1
+            n = self.stats[f"invalid {e.field}"]
+            if n == 1 or n % LOG_EVERY == 0:
+                log.warning("frame rejected (invalid %s, %d so far): %s", e.field, n, e)
             return None
         self._count += 1
         self.stats["frames"] += 1

@@ -95,9 +95,9 @@ def test_corrupt_messages_are_counted_not_fatal(pair):
     got = mapper.next_frame(timeout=5.0)
     assert got is not None
     deadline = time.time() + 2
-    while mapper.stats["corrupt"] < 1 and time.time() < deadline:
+    while mapper.stats["corrupt depth"] < 1 and time.time() < deadline:
         time.sleep(0.05)
-    assert mapper.stats["corrupt"] >= 1
+    assert mapper.stats["corrupt color"] == 1 and mapper.stats["corrupt depth"] == 1
 
 
 def test_bridge_key_mapping():
