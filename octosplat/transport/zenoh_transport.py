@@ -181,6 +181,10 @@ class ZenohTransport(Transport):
                 )
             time.sleep(0.02)
 
+    def robot_connected(self) -> bool:
+        """Whether something (the bridge, the robot) subscribes to the joint-goal key now."""
+        return bool(self._goal_pub.matching_status.matching)
+
     @property
     def counters(self) -> dict[str, int]:
         """Frames received, dropped and rejected (see
