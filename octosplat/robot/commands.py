@@ -33,6 +33,7 @@ def run_sim_robot(args: argparse.Namespace) -> int:
             connect=args.connect,
             mode=args.mode,
             segment=args.segment,
+            ignore_goals=args.ignore_goal,
         ) as robot:
             where = ", ".join([f"listen {e}" for e in robot.listen] + [f"connect {e}" for e in robot.connect])
             print(
@@ -45,7 +46,10 @@ def run_sim_robot(args: argparse.Namespace) -> int:
             )
             if args.linger > 0:  # let the last frames and any product traffic through the router
                 stop.wait(args.linger)
-        print(f"sim-robot: {served} frame(s) published, {robot.refused} message(s) refused", flush=True)
+        ignored = f", {robot.ignored} goal(s) ignored" if robot.ignored else ""
+        print(
+            f"sim-robot: {served} frame(s) published, {robot.refused} message(s) refused{ignored}", flush=True
+        )
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -81,6 +85,15 @@ def add_commands(subparsers: Any) -> None:
         help="publish labels and confidence from the config's segmenter (default on)",
     )
     p.add_argument("--max-goals", type=int, default=None, help="exit after this many frames")
+    p.add_argument(
+        "--ignore-goal",
+        type=int,
+        action="append",
+        default=[],
+        metavar="N",
+        help="ignore the N-th joint goal (1 = the first; repeatable): no frame, as if the arm never "
+        "got there, to rehearse the mapper's goal timeout",
+    )
     p.add_argument(
         "--exit-on-done",
         action=argparse.BooleanOptionalAction,

@@ -4,6 +4,19 @@ It sends a viewpoint's joint configuration as a goal (after the viewpoint's mobi
 that changed and the transport takes base goals) and returns the first frame that arrives
 afterwards from a camera pose matching the viewpoint (the arm has arrived), or None after a
 timeout. It does not plan motions: the arm's own controller (MoveIt, the xArm driver) does.
+
+Faults:
+
+* a goal the robot never reaches (no frame at the goal within ``timeout_s``, the robot still
+  there): the viewpoint fails (logged, counted in :attr:`TransportExecutor.timeouts` and by the
+  loop as a failed motion) and the mission goes on with the next viewpoint;
+* the robot gone (a transport with ``robot_connected()``, e.g. Zenoh: nothing subscribes to the
+  joint goals any more, the robot or its bridge stopped): the executor logs that it waits, and
+  when the robot is back within ``robot_timeout_s`` it sends the base and joint goal again and
+  goes on (a restarted robot's stamps are taken afresh). After ``robot_timeout_s`` it raises
+  :class:`RobotLostError`: the run stops with that one-line message and a non-zero exit status,
+  and ``octosplat run --resume`` continues it from the checkpoint written after its last
+  viewpoint.
 """
 
 from __future__ import annotations
@@ -25,6 +38,12 @@ from octosplat.core.types import Frame, Viewpoint
 log = logging.getLogger(__name__)
 
 LITE6_JOINT_NAMES = ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"]
+POLL_S = 0.1
+"""Seconds between checks of the robot's link while waiting."""
+
+
+class RobotLostError(PluginError):
+    """The robot did not come back within ``robot_timeout_s``; the run can be resumed."""
 
 
 class _FrameReader:
@@ -101,6 +120,13 @@ class TransportExecutor(Executor):
             True, description="Wait for a frame at the goal pose (off: the first frame after the goal)."
         )
         buffer: int = Field(4, ge=1, description="Newest frames kept while waiting.")
+        robot_timeout_s: float = Field(
+            60.0,
+            gt=0,
+            description="Seconds to wait for a robot that went away (nothing subscribes to the joint "
+            "goals: robot or bridge stopped) to come back; the goal is sent again when it does. "
+            "Beyond this the run stops with an error, resumable from its last checkpoint.",
+        )
 
     def __init__(
         self, config: PluginConfig, context: BuildContext | None = None, transport: Transport | None = None
@@ -115,6 +141,8 @@ class TransportExecutor(Executor):
         self._base_sent: np.ndarray | None = None
         self.failures = 0
         self.goals = 0
+        self.timeouts = 0
+        self.robot_losses = 0
 
     def _at_goal(self, frame: Frame, goal: Viewpoint) -> bool:
         cfg = self.config
@@ -136,11 +164,103 @@ class TransportExecutor(Executor):
             send(T)
             self._base_sent = T.copy()
 
+    def _robot_connected(self) -> bool:
+        connected = getattr(self.transport, "robot_connected", None)
+        return True if connected is None else bool(connected())
+
+    def _await_robot(self) -> None:
+        """Return at once when the robot is there; else wait up to ``robot_timeout_s`` for it.
+
+        Raises:
+            RobotLostError: when it is not back in time.
+        """
+        if self._robot_connected():
+            return
+        cfg = self.config
+        self.robot_losses += 1
+        log.warning(
+            "waiting for the robot: nothing subscribes to the joint goals (up to %.1f s, "
+            "robot.executor.robot_timeout_s)",
+            cfg.robot_timeout_s,
+        )
+        t0 = time.monotonic()
+        next_note = t0 + 10.0
+        while not self._robot_connected():
+            now = time.monotonic()
+            if now - t0 >= cfg.robot_timeout_s:
+                raise RobotLostError(self._lost_message())
+            if now >= next_note:
+                log.warning("still waiting for the robot (%.0f of %.0f s)", now - t0, cfg.robot_timeout_s)
+                next_note = now + 10.0
+            time.sleep(POLL_S)
+        log.warning("robot back after %.1f s: sending the goal again", time.monotonic() - t0)
+        self._base_sent = None  # a restarted robot's base is wherever it starts
+        reset = getattr(getattr(self.transport, "assembler", None), "reset_order", None)
+        if reset is not None:
+            reset()  # a restarted robot's clock may start over
+
+    def _lost_message(self) -> str:
+        cfg = self.config
+        text = (
+            f"robot lost: nothing subscribed to the joint goals for {cfg.robot_timeout_s:g} s "
+            "(robot.executor.robot_timeout_s)"
+        )
+        pipeline, out_dir = self.context.pipeline, self.context.out_dir
+        if out_dir is None:
+            return text
+        if pipeline is not None and not pipeline.output.checkpoint:
+            return f"{text}; no checkpoint (output.checkpoint is off): start the run again"
+        return f"{text}; continue from the last checkpoint with: octosplat run --resume {out_dir}"
+
+    def _send(self, viewpoint: Viewpoint, joints: np.ndarray) -> bool:
+        """Send the base (when changed) and joint goal; False when the transport refuses it."""
+        try:
+            self._send_base(viewpoint)
+            publish_status = getattr(self.transport, "publish_status", None)
+            if publish_status is not None:
+                publish_status({"state": "moving", "goal": self.goals, "kind": viewpoint.kind})
+            self.transport.send_joint_goal(joints, self.config.joint_names)
+        except Exception as e:  # a refused goal is a failed motion, not a crash
+            if not self._robot_connected():
+                raise _Gone() from e
+            log.warning("goal refused by the transport: %s", e)
+            self.failures += 1
+            return False
+        self.goals += 1
+        return True
+
+    def _wait_at_goal(self, seen: int, viewpoint: Viewpoint) -> Frame | None:
+        """The first frame numbered above ``seen`` taken at the goal, or None after ``timeout_s``.
+
+        Raises:
+            _Gone: when the robot goes away while the arm is on its way.
+        """
+        reader = self._reader
+        if reader is None:
+            return None
+        deadline = time.monotonic() + self.config.timeout_s
+        while True:
+            got = reader.next_after(seen, min(deadline, time.monotonic() + POLL_S))
+            if got is not None:
+                seen, frame = got
+                if self._at_goal(frame, viewpoint):
+                    return frame
+                continue
+            if reader.closed:
+                return None
+            if not self._robot_connected():
+                raise _Gone()
+            if time.monotonic() >= deadline:
+                return None
+
     def execute(self, viewpoint: Viewpoint) -> Frame | None:
         """Send ``viewpoint.joints`` and return the first later frame taken at the viewpoint.
 
         Returns None (and counts a failure) when the viewpoint has no valid joints, the
         transport refuses the goal, or no frame at the goal arrives within ``timeout_s``.
+
+        Raises:
+            RobotLostError: when the robot went away and is not back within ``robot_timeout_s``.
         """
         joints = None if viewpoint.joints is None else np.asarray(viewpoint.joints, dtype=np.float64)
         if joints is None or joints.shape != (6,) or not np.all(np.isfinite(joints)):
@@ -149,25 +269,29 @@ class TransportExecutor(Executor):
             return None
         if self._reader is None:
             self._reader = _FrameReader(iter(self.transport.frames()), self.config.buffer)
-        seen = self._reader.count
-        try:
-            self._send_base(viewpoint)
-            publish_status = getattr(self.transport, "publish_status", None)
-            if publish_status is not None:
-                publish_status({"state": "moving", "goal": self.goals, "kind": viewpoint.kind})
-            self.transport.send_joint_goal(joints, self.config.joint_names)
-            self.goals += 1
-        except Exception as e:  # a refused goal is a failed motion, not a crash
-            log.warning("goal refused by the transport: %s", e)
-            self.failures += 1
-            return None
-        deadline = time.monotonic() + self.config.timeout_s
-        while True:
-            got = self._reader.next_after(seen, deadline)
-            if got is None:
-                log.warning("no frame at the goal within %.1f s", self.config.timeout_s)
-                self.failures += 1
-                return None
-            seen, frame = got
-            if self._at_goal(frame, viewpoint):
+        while True:  # once per sending of the goal: again after the robot came back
+            self._await_robot()
+            seen = self._reader.count
+            try:
+                if not self._send(viewpoint, joints):
+                    return None
+                frame = self._wait_at_goal(seen, viewpoint)
+            except _Gone:
+                log.warning("robot gone before goal %d was reached", self.goals)
+                continue
+            if frame is not None:
                 return frame
+            self.failures += 1
+            self.timeouts += 1
+            log.warning(
+                "viewpoint skipped: no frame at goal %d within %.1f s (robot.executor.timeout_s); "
+                "%d goal(s) timed out so far",
+                self.goals,
+                self.config.timeout_s,
+                self.timeouts,
+            )
+            return None
+
+
+class _Gone(Exception):
+    """The robot went away while a goal was being sent or reached."""

@@ -16,7 +16,9 @@ Per message it receives:
   (``32FC1`` metres), camera info, the camera pose (``PoseStamped`` and ``/tf``) and, when
   segmenting, labels (``mono8``) and confidence (``32FC1``) from the config's segmenter run on
   the simulator's ground truth, which itself never goes on the wire. A goal outside the joint
-  limits or naming other joints is refused: no frame;
+  limits or naming other joints is refused: no frame. The goals numbered in ``ignore_goals``
+  are ignored (no frame, as if the arm never got there): a fault for rehearsing the mapper's
+  goal timeout;
 * status (``std_msgs/String`` JSON) with ``"state": "done"``: the mission is over (ends
   :meth:`SimRobot.serve` when ``exit_on_done``).
 
@@ -57,6 +59,7 @@ class SimRobot:
         mode: the Zenoh session mode (``router`` like the bridge, or ``peer`` / ``client``).
         segment: publish labels and confidence from the config's segmenter.
         registry: the plugin registry (default: the installed plugins).
+        ignore_goals: 1-based numbers of the joint goals received to ignore (no frame).
 
     Raises:
         ValidationError: naming ``scene.type`` when the config's scene cannot be observed at an
@@ -72,6 +75,7 @@ class SimRobot:
         mode: str = "router",
         segment: bool = True,
         registry: Any = None,
+        ignore_goals: Sequence[int] = (),
     ) -> None:
         from octosplat.pipeline.build import resolve_device
         from octosplat.plugins import get_registry
@@ -109,6 +113,12 @@ class SimRobot:
         self.listen, self.connect, self.mode = list(listen or []), list(connect or []), mode
         self.goals = 0
         self.refused = 0
+        self.received = 0
+        self.ignored = 0
+        self.ignore_goals = {int(n) for n in ignore_goals}
+        bad = sorted(n for n in self.ignore_goals if n < 1)
+        if bad:
+            raise ValidationError("ignore_goals", bad, "goal numbers >= 1 (the first goal is 1)")
         self.done = False
         self._last_stamp = 0
         self._events: queue.Queue[tuple[str, bytes]] = queue.Queue()
@@ -207,6 +217,11 @@ class SimRobot:
                 self.done = self.done or state == "done"
             else:
                 names, q = decode_joint_goal(raw)
+                self.received += 1
+                if self.received in self.ignore_goals:
+                    self.ignored += 1
+                    log.warning("joint goal %d ignored (ignore_goals): no frame", self.received)
+                    return
                 self.reach(names, q)
         except (ValidationError, ValueError, KeyError, AttributeError) as e:
             self.refused += 1
