@@ -128,7 +128,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.config:
             print("error: give either CONFIG or --resume DIR, not both", file=sys.stderr)
             return 2
-        metrics = run(out_dir=args.resume, resume=True, record=args.record, progress=args.progress)
+        run_args = {"out_dir": args.resume, "resume": True}
         out = args.resume
     else:
         if not args.config:
@@ -136,9 +136,24 @@ def cmd_run(args: argparse.Namespace) -> int:
             return 2
         cfg = load_config(args.config, args.set)
         out = args.out or cfg.output.dir
-        metrics = run(cfg, out, record=args.record, progress=args.progress)
-    _print_metrics(metrics, out)
+        run_args = {"config": cfg, "out_dir": out}
+    run_args.update(record=args.record, progress=args.progress)
+    if not args.view:
+        _print_metrics(run(**run_args), out)
+        return 0
+    from octosplat.view.commands import run_with_viewer, serve, start_viewer
+
+    viewer = start_viewer(args.view_host, args.view_port)  # before the run: no viser, no run
+    _print_metrics(run_with_viewer(viewer, run, **run_args), out)
+    serve(viewer)
     return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """Show a run folder (finished or stopped) in the browser viewer."""
+    from octosplat.view.commands import view_run_folder
+
+    return view_run_folder(args.run_dir, args.host, args.port, args.seconds)
 
 
 def _print_metrics(metrics: dict, out: str) -> None:
@@ -259,7 +274,27 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="Show a progress bar (default: on a terminal).",
     )
+    r.add_argument(
+        "--view",
+        action="store_true",
+        help="Serve a live map viewer in the browser (pip install 'octosplat[view]').",
+    )
+    r.add_argument(
+        "--view-host", default="127.0.0.1", help="Interface the viewer serves on (default 127.0.0.1)."
+    )
+    r.add_argument("--view-port", type=int, default=8080, metavar="P", help="Viewer port (default 8080).")
     r.set_defaults(func=cmd_run)
+
+    vw = sub.add_parser(
+        "view", help="Show a run folder in the browser viewer (pip install 'octosplat[view]')."
+    )
+    vw.add_argument("run_dir", metavar="RUN_DIR", help="Run folder written by octosplat run.")
+    vw.add_argument("--host", default="127.0.0.1", help="Interface to serve on (default 127.0.0.1).")
+    vw.add_argument("--port", type=int, default=8080, help="Port (default 8080; the next free one if busy).")
+    vw.add_argument(
+        "--seconds", type=float, default=None, help="Serve this long, then exit (default: until Ctrl-C)."
+    )
+    vw.set_defaults(func=cmd_view)
 
     rp = sub.add_parser("replay", help="Map a recorded rosbag2/MCAP bag offline with a pipeline.")
     rp.add_argument("bag", help="Bag folder or .mcap file.")

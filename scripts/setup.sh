@@ -29,6 +29,7 @@ for pkg in libusb-1.0-0 libgomp1; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 command -v g++ >/dev/null 2>&1 || need+=(g++)
+if [ "$DEV" -eq 1 ] && [ ! -x /usr/bin/chromium ]; then need+=(chromium); fi  # headless browser: viewer tests
 "$PY" -c 'import venv, ensurepip' >/dev/null 2>&1 || need+=(python3-venv)
 "$PY" - <<'PYEOF' >/dev/null 2>&1 || need+=(python3-dev)
 import os, sysconfig
