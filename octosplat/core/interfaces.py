@@ -8,6 +8,7 @@ as ``cls(config, context)``. This module defines contracts only; it imports no i
 from __future__ import annotations
 
 import abc
+import copy
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
@@ -73,6 +74,32 @@ class Component(abc.ABC):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:  # noqa: B027 - optional hook
         """Restore what :meth:`state_dict` returned."""
+
+    # -- undoable updates (the mapper applies a frame to both maps, or to neither) ------------
+    def begin_update(self) -> None:
+        """Start an undoable update: everything that changes from now until :meth:`commit_update`
+        or :meth:`rollback_update` can be undone. Default: a deep copy of :meth:`state_dict`
+        (maps override it with something cheaper)."""
+        self.__dict__["_undo_state"] = copy.deepcopy(self.state_dict())
+
+    def commit_update(self) -> None:
+        """Keep the changes since :meth:`begin_update` and forget how to undo them."""
+        self.__dict__.pop("_undo_state", None)
+
+    def rollback_update(self) -> None:
+        """Undo every change since :meth:`begin_update`: the state is bit-identical to what it
+        was then.
+
+        Raises:
+            RuntimeError: when no update was begun.
+        """
+        if "_undo_state" not in self.__dict__:
+            raise RuntimeError(f"{type(self).__name__}.rollback_update without begin_update")
+        self.load_state_dict(self.__dict__.pop("_undo_state"))
+
+    def nonfinite_fields(self) -> list[str]:
+        """Names of state fields that hold NaN or inf (default: none are checked)."""
+        return []
 
 
 # ----------------------------------------------------------------------------- segmenter

@@ -273,3 +273,59 @@ class BlockGrid:
         self.visits = np.zeros(n // 64, dtype=np.int64)
         self.logodds[:] = logodds
         self.stamp[:] = stamp
+
+
+class GridUndo:
+    """What one undoable update changes in a :class:`BlockGrid`, to put it back bit for bit.
+
+    Blocks allocated during the update are dropped again on :meth:`restore` (the block count and
+    the grid cells they took are reset); blocks that existed before are restored from pre-images
+    that :meth:`keep_box` copies before the update writes them. The grid's own growth
+    (:meth:`BlockGrid.cover` replaces the block index; :meth:`BlockGrid.reserve` the pools) is
+    undone too. Only the pre-images cost memory: one frame's box of existing blocks.
+    """
+
+    def __init__(self, grid: BlockGrid) -> None:
+        self.grid = grid
+        self.origin = grid.origin.copy()
+        self.block_index = grid.block_index
+        self.count = grid.count
+        self._kept: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def keep_box(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Copy the existing blocks overlapping voxel keys ``[lo, hi)`` ([3] int64 each) before they
+        are written."""
+        g = self.grid
+        if g.is_empty or g.count == 0:
+            return
+        dims = np.array(g.block_index.shape, dtype=np.int64)
+        b_lo = np.maximum(np.floor_divide(lo, g.block_size) - g.origin, 0)
+        b_hi = np.minimum(np.floor_divide(np.asarray(hi) - 1, g.block_size) + 1 - g.origin, dims)
+        if np.any(b_hi <= b_lo):
+            return
+        ids = g.block_index[b_lo[0] : b_hi[0], b_lo[1] : b_hi[1], b_lo[2] : b_hi[2]].ravel()
+        ids = ids[(ids >= 0) & (ids < self.count)].astype(np.int64)
+        if len(ids):
+            self._kept.append((ids, self._blocks()[ids].copy()))
+
+    def touched(self) -> np.ndarray:
+        """[K] int64 ids of the blocks the update may have written (kept or allocated)."""
+        kept = [ids for ids, _ in self._kept]
+        new = np.arange(self.count, self.grid.count, dtype=np.int64)
+        return np.unique(np.concatenate([*kept, new])) if kept else new
+
+    def _blocks(self) -> np.ndarray:
+        """[capacity, B^3, C + 1] view of the pool, one row per block."""
+        g = self.grid
+        return g.pool.reshape(g.capacity, g.voxels_per_block, g.num_classes + 1)
+
+    def restore(self) -> None:
+        """Put the grid back as it was when this record was made."""
+        g = self.grid
+        blocks = self._blocks()
+        for ids, rows in reversed(self._kept):
+            blocks[ids] = rows
+        index = self.block_index
+        index[index >= self.count] = -1  # cells of blocks allocated during the update
+        g.block_index, g.origin, g.count = index, self.origin.copy(), self.count
+        self._kept = []

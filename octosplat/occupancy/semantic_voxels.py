@@ -42,7 +42,7 @@ from octosplat.core.interfaces import (
     RayRuns,
 )
 from octosplat.core.types import NUM_CLASSES, CameraIntrinsics, Frame, check_rigid, measured_depth
-from octosplat.occupancy.blocks import KEY_LIMIT, BlockGrid
+from octosplat.occupancy.blocks import KEY_LIMIT, BlockGrid, GridUndo
 from octosplat.occupancy.collision import check_points, segments_touch, spheres_touch
 from octosplat.occupancy.frontiers import cluster_centroids
 from octosplat.occupancy.inputs import check_depth, check_rays, check_semantics
@@ -160,6 +160,7 @@ class SemanticVoxelMap(OccupancyMap):
         self.kernels = get_kernels(cfg.kernel, cfg.num_threads)
         self.frames = 0
         self._lock = threading.RLock()
+        self._undo: tuple[GridUndo, int, tuple[np.ndarray, np.ndarray] | None] | None = None
         self._extent: tuple[np.ndarray, np.ndarray] | None = None
         self._bounds = None
         if cfg.bounds_min is not None:
@@ -280,6 +281,8 @@ class SemanticVoxelMap(OccupancyMap):
             O = origin * self.inv_res
             R = self.config.max_range * self.inv_res
             lo, hi = counts[3:6].copy(), counts[6:9].copy()
+            if self._undo is not None:
+                self._undo[0].keep_box(lo, hi)  # every voxel this frame's rays can reach
             box = self._admit(lo, hi)
             if box is None:
                 stats.clipped = int(hits.sum())
@@ -489,6 +492,45 @@ class SemanticVoxelMap(OccupancyMap):
     def memory_bytes(self) -> int:
         """Bytes held by the storage."""
         return self.grid.nbytes()
+
+    # ------------------------------------------------------------------------------ undoable updates
+    def begin_update(self) -> None:
+        """Start an undoable update; it keeps pre-images of the blocks each frame's ray box holds
+        (the cost of one frame, not of the map)."""
+        with self._lock:
+            extent = None if self._extent is None else (self._extent[0].copy(), self._extent[1].copy())
+            self._undo = (GridUndo(self.grid), self.frames, extent)
+
+    def commit_update(self) -> None:
+        """Keep the update; drop its pre-images."""
+        with self._lock:
+            self._undo = None
+
+    def rollback_update(self) -> None:
+        """Put the map back bit for bit as :meth:`begin_update` found it.
+
+        Raises:
+            RuntimeError: when no update was begun.
+        """
+        with self._lock:
+            if self._undo is None:
+                raise RuntimeError("SemanticVoxelMap.rollback_update without begin_update")
+            undo, self.frames, self._extent = self._undo
+            self._undo = None
+            self.grid = undo.grid
+            undo.restore()
+
+    def nonfinite_fields(self) -> list[str]:
+        """``["logodds"]`` when a voxel holds a NaN or inf log-odds, else ``[]``; during an update
+        only the blocks it may have written are read."""
+        with self._lock:
+            g = self.grid
+            if self._undo is None:
+                values = g.logodds[: g.used]
+            else:
+                blocks = g.pool.reshape(g.capacity, g.voxels_per_block, self.num_classes + 1)
+                values = blocks[self._undo[0].touched(), :, : self.num_classes]
+            return [] if bool(np.isfinite(values).all()) else ["logodds"]
 
     # ------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -144,6 +144,7 @@ class RunFolder:
             {k: loop.counters.get(k, 0) for k in ("rejected_frames", "failed_motions", "empty_plans")}
         )
         metrics["frames_without_depth"] = loop.counters.get("frames_without_depth", 0)
+        metrics["frames_dropped"] = loop.frames_dropped
         from octosplat.transport.products import transport_counters
 
         metrics["transport"] = transport_counters(c.transport)

@@ -18,8 +18,8 @@ Modules a backbone uses: :mod:`~octosplat.splat.store` (per-Gaussian fields and 
 from __future__ import annotations
 
 import abc
+import copy
 import logging
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +54,7 @@ from octosplat.splat.contract import (
     check_depth_convention,
     expected_depth,
     extra_parameter_list,
+    probability_distance,
 )
 from octosplat.splat.keyframes import Camera, Keyframe, iteration_order, mapping_window
 from octosplat.splat.objective import total_loss
@@ -257,6 +258,7 @@ class GaussianBackbone(SplatBackbone):
         self._view_iteration = 0
         self._extra: dict[str, tuple[list[Tensor], float]] | None = None
         self._extra_optimizer: torch.optim.Adam | None = None
+        self._undo: dict[str, Any] | None = None
         self.mixins: list[BackboneMixin] = build_mixins(config.mixins, self.context)
         for mixin in self.mixins:
             mixin.attach(self)
@@ -320,14 +322,13 @@ class GaussianBackbone(SplatBackbone):
         return {}
 
     def semantic_distance(self, label: int) -> Tensor:
-        """[N] distance in [0, 1] of each Gaussian's semantics to class ``label``.
+        """[N] distance in [0, 1] of each Gaussian's class probabilities to class ``label``
+        (:func:`~octosplat.splat.contract.probability_distance`: L2 to the one-hot, over sqrt(2)).
 
-        Default: L2 distance of the class distribution to the one-hot ``label``, over sqrt(2).
+        Part of the contract, the same on every backbone (the conformance kit checks it): a
+        backbone changes its semantics through :meth:`semantic_probs`, not here.
         """
-        probs = self.semantic_probs()
-        onehot = torch.zeros_like(probs)
-        onehot[:, label] = 1.0
-        return (probs - onehot).norm(dim=-1) / math.sqrt(2.0)
+        return probability_distance(self.semantic_probs(), label)
 
     def loss_terms(self, targets: MappingTargets) -> dict[str, LossTerm]:
         """The vanilla terms: colour over all pixels, depth over valid depth, semantics over
@@ -757,6 +758,64 @@ class GaussianBackbone(SplatBackbone):
         self._load_extra_state_dict(state.get("extra", {}))
         for mixin in self.mixins:
             mixin.load_state_dict(state.get("mixins", {}).get(mixin.name, {}))
+
+    # ------------------------------------------------------------------ undoable updates
+    def begin_update(self) -> None:
+        """Start an undoable update: copies of the Gaussians and their Adam state on the device,
+        the keyframe list (keyframes are never edited), random state, window and counters."""
+        self._undo = {
+            "store": self.store.snapshot(),
+            "keyframes": list(self.keyframes),
+            "rng": self._rng.bit_generator.state,
+            "window": list(self._window),
+            "order": list(self._order),
+            "view_iteration": self._view_iteration,
+            "scene_radius": self.scene_radius,
+            "stats": MappingStats(**vars(self.stats)),
+            "extra": self._extra_state_dict(),
+            "mixins": copy.deepcopy({m.name: m.state_dict() for m in self.mixins}),
+        }
+
+    def commit_update(self) -> None:
+        """Keep the update; drop its copies."""
+        self._undo = None
+
+    def rollback_update(self) -> None:
+        """Put the map and its optimisers back bit for bit as :meth:`begin_update` found them.
+
+        Raises:
+            RuntimeError: when no update was begun.
+        """
+        if self._undo is None:
+            raise RuntimeError(f"{type(self).__name__}.rollback_update without begin_update")
+        undo, self._undo = self._undo, None
+        self.store.restore(undo["store"])
+        self.keyframes = undo["keyframes"]
+        self._rng.bit_generator.state = undo["rng"]
+        self._window, self._order = undo["window"], undo["order"]
+        self._view_iteration = undo["view_iteration"]
+        self.scene_radius = undo["scene_radius"]
+        self.stats = undo["stats"]
+        self._targets = {}
+        self._load_extra_state_dict(undo["extra"])
+        for mixin in self.mixins:
+            mixin.load_state_dict(undo["mixins"].get(mixin.name, {}))
+
+    def nonfinite_fields(self) -> list[str]:
+        """Names of the Gaussian fields, their Adam state (``adam.<field>``) and the extra
+        parameters (``extra.<name>``) that hold NaN or inf."""
+        bad = self.store.nonfinite_fields()
+        for name in self.store.parameter_names:
+            state = self.store.optimizer.state.get(self.store[name], {})
+            if any(
+                torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all())
+                for v in state.values()
+            ):
+                bad.append(f"adam.{name}")
+        for name, (params, _) in self._extra_groups().items():
+            if any(not bool(torch.isfinite(p).all()) for p in params):
+                bad.append(f"extra.{name}")
+        return bad
 
     def export_ply(self, path: str | Path) -> Path:
         """Write the Gaussians as a standard 3DGS .ply of :meth:`ply_fields` (see

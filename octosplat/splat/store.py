@@ -331,6 +331,34 @@ class GaussianStore:
             "lrs": {n: self.lr(n) for n in self.parameter_names},
         }
 
+    def snapshot(self) -> dict[str, Any]:
+        """Copies of the field values, the Adam state and the optimiser's group settings, kept on
+        the store's device (cheap to take every frame; see :meth:`restore`)."""
+        adam = {}
+        for name in self.parameter_names:
+            state = self.optimizer.state.get(self._tensors[name], {})
+            adam[name] = {k: v.detach().clone() if torch.is_tensor(v) else v for k, v in state.items()}
+        return {
+            "fields": {n: t.detach().clone() for n, t in self._tensors.items()},
+            "adam": adam,
+            "groups": [{k: v for k, v in g.items() if k != "params"} for g in self.optimizer.param_groups],
+        }
+
+    def restore(self, snapshot: Mapping[str, Any]) -> None:
+        """Put the store back bit for bit as :meth:`snapshot` saw it (the snapshot stays usable)."""
+        self._tensors = {
+            n: torch.nn.Parameter(t.clone()) if self.specs[n].trainable else t.clone()
+            for n, t in snapshot["fields"].items()
+        }
+        self.optimizer = self._new_optimizer()
+        for group, saved in zip(self.optimizer.param_groups, snapshot["groups"], strict=True):
+            group.update(saved)
+        for name, saved in snapshot["adam"].items():
+            if saved:
+                self.optimizer.state[self._tensors[name]] = {
+                    k: v.clone() if torch.is_tensor(v) else v for k, v in saved.items()
+                }
+
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         """Restore fields, Adam state and learning rates saved by :meth:`state_dict`.
 
