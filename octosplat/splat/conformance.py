@@ -45,7 +45,7 @@ from octosplat.core.interfaces import UNCERTAIN_CLASS, BuildContext
 from octosplat.core.types import NUM_CLASSES, Frame, SemanticClass
 from octosplat.plugins import get_registry
 from octosplat.splat.backbone import BackboneConfig, GaussianBackbone
-from octosplat.splat.contract import check_class_probabilities
+from octosplat.splat.contract import check_class_probabilities, probability_distance
 from octosplat.splat.export import read_gaussian_ply
 from octosplat.splat.toy_scene import toy_frames
 
@@ -272,6 +272,11 @@ def check_semantic_contract(backbone: GaussianBackbone, frame: Frame) -> None:
         _require(
             float(d.min()) >= 0.0 and float(d.max()) <= 1.0,
             f"{backbone.name}: semantic_distance({label}) leaves [0, 1]",
+        )
+        _require(
+            torch.allclose(d, probability_distance(probs, label), atol=1e-5),
+            f"{backbone.name}: semantic_distance({label}) is not the contract's probability distance "
+            "(L2 to the one-hot over sqrt(2)); change semantic_probs() instead",
         )
     neutral = backbone.neutral_semantics(n)
     backbone.store.set_values(backbone.semantic_key, neutral)

@@ -22,7 +22,10 @@ The semantic contract, in numbers (checked by :mod:`octosplat.splat.conformance`
   ``config.class_rule.min_probability`` (default 0.5), else -1 (uncertain);
 * ``neutral_semantics(n)`` are field values whose probabilities are uniform, 1/C per class
   (a Gaussian that carries no class information);
-* ``semantic_distance(label)`` is [N] in [0, 1], 0 for a Gaussian exactly of class ``label``.
+* ``semantic_distance(label)`` is [N] in [0, 1]: the L2 distance of a Gaussian's class
+  probabilities to the one-hot of ``label``, over sqrt(2) (:func:`probability_distance`), 0 for a
+  Gaussian exactly of class ``label``. It is defined on probabilities, not on a backbone's own
+  semantic encoding, so background pruning's threshold means the same on every backbone.
 
 The depth convention of a render (``"accumulated"`` or ``"expected"``) is stated in
 :mod:`octosplat.splat.objective`; a backbone declares its own as ``depth_convention``.
@@ -83,6 +86,8 @@ PROBABILITY_SUM_ATOL = 1e-5
 ClassProbabilities = Annotated[Tensor, "[N, C] float class probabilities; rows sum to 1"]
 """[N, C] class probabilities of N Gaussians (or [H, W, C] of a rendered image)."""
 
+SQRT2 = 2.0**0.5
+
 ExtraParameters = Mapping[str, tuple[Union[torch.nn.Module, Sequence[Tensor]], float]]  # noqa: UP007
 """Parameters that are not per Gaussian (a learned semantic decoder): name -> (an ``nn.Module``
 or a list of leaf tensors, Adam learning rate)."""
@@ -105,6 +110,20 @@ def check_class_probabilities(probs: Tensor, rows: int, classes: int, name: str 
     worst = float((probs.double().sum(-1) - 1.0).abs().max())
     if worst > PROBABILITY_SUM_ATOL:
         raise ValidationError(name, f"rows summing {worst:.3g} away from 1", "rows that sum to 1")
+
+
+def probability_distance(probs: Tensor, label: int) -> Tensor:
+    """[N] L2 distance of class probabilities ``probs`` [N, C] to the one-hot of ``label``, over
+    sqrt(2) (the largest such distance), so it lies in [0, 1].
+
+    Raises:
+        ValidationError: ``label`` is not a class id.
+    """
+    if not 0 <= int(label) < probs.shape[-1]:
+        raise ValidationError("label", label, f"a class id in [0, {probs.shape[-1] - 1}]")
+    onehot = torch.zeros_like(probs)
+    onehot[..., int(label)] = 1.0
+    return ((probs - onehot).norm(dim=-1) / SQRT2).clamp(0.0, 1.0)
 
 
 def extra_parameter_list(name: str, source: Any) -> list[Tensor]:

@@ -128,7 +128,20 @@ class BackgroundPruningConfig(PluginConfig):
 
     type: Literal["background_pruning"] = "background_pruning"
     threshold: float = Field(
-        0.2, ge=0.0, le=1.0, description="Remove Gaussians closer than this (normalised L2) to the label."
+        0.19,
+        ge=0.0,
+        le=1.0,
+        description="Remove Gaussians closer than this to the label (distance in [0, 1], see 'distance').",
+    )
+    distance: Literal["probability", "semantic_color"] = Field(
+        "probability",
+        description=(
+            "'probability': L2 distance of the class probabilities to the label's one-hot over "
+            "sqrt(2), the same on every backbone (the contract's semantic_distance); "
+            "'semantic_color': the paper authors' rule, L2 distance of the semantic colour to the "
+            "label's colour over sqrt(3), for backbones with colour semantics (SGS, surfel2d; "
+            "their threshold 0.2)."
+        ),
     )
     label: int = Field(
         int(SemanticClass.BACKGROUND),
@@ -140,10 +153,25 @@ class BackgroundPruningConfig(PluginConfig):
 
 class BackgroundPruning(BackboneMixin):
     """At every pruning step, remove the Gaussians whose semantic distance to the background
-    label (in [0, 1], see ``MixinHost.semantic_distance``) is below the threshold."""
+    label (in [0, 1]) is below the threshold: by default the contract's probability distance
+    (``MixinHost.semantic_distance``), so one threshold means the same on every backbone."""
 
     name = "background_pruning"
     Config = BackgroundPruningConfig
 
+    def attach(self, backbone: MixinHost) -> None:
+        if self.config.distance == "semantic_color" and not callable(
+            getattr(backbone, "color_distance", None)
+        ):
+            raise PluginError(
+                f"background_pruning.distance: 'semantic_color' needs a backbone with colour "
+                f"semantics (color_distance); {getattr(backbone, 'name', type(backbone).__name__)!r} "
+                "has none: use 'probability'"
+            )
+
     def prune_mask(self, backbone: MixinHost) -> Tensor | None:
-        return backbone.semantic_distance(self.config.label) < self.config.threshold
+        if self.config.distance == "semantic_color":
+            d = backbone.color_distance(self.config.label)  # type: ignore[attr-defined]
+        else:
+            d = backbone.semantic_distance(self.config.label)
+        return d < self.config.threshold

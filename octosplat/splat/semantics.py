@@ -155,7 +155,9 @@ class ColorSemantics:
         """[n, 3] neutral colours (uniform class probabilities)."""
         return self.encoding.neutral_colors(n, self.device)
 
-    def semantic_distance(self, label: int) -> Tensor:
+    def color_distance(self, label: int) -> Tensor:
         """[N] L2 distance of the (clamped) semantic colour to the colour of ``label`` over
-        sqrt(3), the paper authors' background-pruning rule."""
+        sqrt(3): the paper authors' background-pruning rule, in their colour space
+        (``background_pruning.distance: semantic_color``). The contract's
+        ``semantic_distance`` is defined on probabilities instead."""
         return self.encoding.distance(self.store["semantics"].detach(), label)

@@ -55,9 +55,6 @@ class DecoderSGS(SGS):
     def semantic_probs(self):
         return self.encoding.probabilities(self._decoded())
 
-    def semantic_distance(self, label: int):
-        return self.encoding.distance(self._decoded(), label)
-
 
 class TestDecoderConformance(conformance.BackboneConformance):
     backbone_name = "sgs_decoder"

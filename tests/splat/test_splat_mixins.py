@@ -75,7 +75,12 @@ def test_mixins_resolve_from_names_dicts_and_objects() -> None:
     assert isinstance(cfg.mixins[0], RobustMappingConfig)
     assert isinstance(cfg.mixins[1], BackgroundPruningConfig) and cfg.mixins[1].threshold == 0.3
     dumped = cfg.model_dump()
-    assert dumped["mixins"][1] == {"type": "background_pruning", "threshold": 0.3, "label": 0}
+    assert dumped["mixins"][1] == {
+        "type": "background_pruning",
+        "threshold": 0.3,
+        "distance": "probability",
+        "label": 0,
+    }
     again = cls.Config.model_validate(dumped)
     assert again.mixins == cfg.mixins
     assert cls.Config(mixins=[RobustMappingConfig(tau=0.5)]).mixins[0].tau == 0.5
@@ -185,19 +190,49 @@ def test_new_gaussians_start_neutral_only_with_robust_mapping() -> None:
     assert torch.all(robust.store["semantics"] == 0.5)
 
 
-def test_background_pruning_removes_exactly_the_gaussians_near_the_background_colour() -> None:
+def _pruning_case(mixin: dict) -> tuple:
     frame = toy_frames(1, 32, 24)[0]
-    backbone = _sgs(downscale=1, mixins=["background_pruning"], pruning={"max_scale_ratio": 100.0})
+    backbone = _sgs(downscale=1, mixins=[mixin], pruning={"max_scale_ratio": 100.0})
     backbone.add_frame(frame)
     n = backbone.num_gaussians
     colours = torch.rand(n, 3, generator=torch.Generator().manual_seed(0))
-    colours[: n // 3] *= 0.15  # well inside the threshold
+    colours[: n // 3] *= 0.15  # well inside either threshold
     backbone.store.set_values("semantics", colours)
+    return backbone, colours
+
+
+def test_background_pruning_removes_exactly_the_gaussians_near_background_in_probability() -> None:
+    backbone, colours = _pruning_case({"type": "background_pruning"})
+    n = len(colours)
+    probs = DEFAULT_ENCODING.probabilities(colours)
+    onehot = torch.zeros_like(probs)
+    onehot[:, 0] = 1.0
+    distance = (probs - onehot).norm(dim=1) / 2**0.5  # written out: the contract's definition
+    assert BackgroundPruningConfig().threshold == 0.19
+    expected_left = colours[distance >= 0.19]
+    removed = backbone.prune()
+    assert removed == int((distance < 0.19).sum()) >= n // 3
+    assert torch.equal(backbone.store["semantics"].detach(), expected_left)
+
+
+def test_background_pruning_semantic_color_is_the_authors_colour_rule() -> None:
+    backbone, colours = _pruning_case(
+        {"type": "background_pruning", "distance": "semantic_color", "threshold": 0.2}
+    )
     distance = colours.clamp(0, 1).norm(dim=1) / 3**0.5
     expected_left = colours[distance >= 0.2]
     removed = backbone.prune()
-    assert removed == int((distance < 0.2).sum()) >= n // 3
+    assert removed == int((distance < 0.2).sum()) >= len(colours) // 3
     assert torch.equal(backbone.store["semantics"].detach(), expected_left)
+
+
+def test_background_pruning_semantic_color_needs_colour_semantics() -> None:
+    class NoColour:
+        name = "probs_only"
+
+    mixin = BackgroundPruning(BackgroundPruningConfig(distance="semantic_color"))
+    with pytest.raises(PluginError, match="semantic_color.*probs_only"):
+        mixin.attach(NoColour())
 
 
 def test_background_pruning_threshold_and_label_are_configurable() -> None:
