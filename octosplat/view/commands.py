@@ -46,7 +46,9 @@ def serve(viewer: MapViewer, seconds: float | None = None) -> None:
 def view_run_folder(folder: str | Path, host: str, port: int, seconds: float | None = None) -> int:
     """``octosplat view``: show a run folder in the browser until Ctrl-C (or ``seconds``)."""
     from octosplat.view.run_folder import load_run
+    from octosplat.view.server import require_viser
 
+    require_viser()  # a missing viser is reported before the folder is read
     snapshot = load_run(folder)  # errors in the folder come before a port is taken
     viewer = start_viewer(host, port)
     try:

@@ -42,6 +42,20 @@ PLAN_RGB = (255, 140, 0)
 FRUIT_POINT_RGB = CLASS_RGB[1]
 
 
+class _HandshakeNoise(logging.Filter):
+    """Drops the websocket library's traceback for a connection closed before its handshake
+    (browsers' speculative connections); every other record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != "opening handshake failed"
+
+
+def _quiet_handshakes() -> None:
+    server_log = logging.getLogger("websockets.server")
+    if not any(isinstance(f, _HandshakeNoise) for f in server_log.filters):
+        server_log.addFilter(_HandshakeNoise())
+
+
 class ViewerUnavailable(OctoSplatError):
     """viser, the browser viewer's library, is not installed."""
 
@@ -82,6 +96,7 @@ class MapViewer:
         frustum_scale: float = 0.04,
     ) -> None:
         viser = require_viser()
+        _quiet_handshakes()
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.scene.set_up_direction("+z")
         self.max_gaussians = int(max_gaussians)
@@ -90,6 +105,7 @@ class MapViewer:
         self._lock = threading.RLock()
         self._nodes: dict[str, list[Any]] = {layer: [] for layer in LAYERS}
         self._framed = False
+        self._stopped = False
         gui = self.server.gui
         self.status = gui.add_markdown("waiting for the first viewpoint")
         self.color_mode = gui.add_dropdown("Gaussian colours", COLOR_MODES, initial_value=COLOR_MODES[0])
@@ -118,8 +134,10 @@ class MapViewer:
         return f"http://{self.host}:{self.port}/"
 
     def stop(self) -> None:
-        """Stop the server and its threads; the port is free afterwards."""
-        self.server.stop()
+        """Stop the server and its threads; the port is free afterwards (again: nothing)."""
+        if not self._stopped:
+            self._stopped = True
+            self.server.stop()
 
     def __enter__(self) -> MapViewer:
         return self
