@@ -218,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
 
     port = free_port()
     total = args.warmup + args.frames
-    pub = start_publisher(port, total, args.rate, args.encode)
+    # frames the assembler never completes are not measured: publish a margin beyond ``total``
+    pub = start_publisher(port, total + max(20, total // 2), args.rate, args.encode)
     mapper = receiver(port)
     received: list[tuple[int, int]] = []
     try:
@@ -227,13 +228,17 @@ def main(argv: list[str] | None = None) -> int:
             if frame is None:
                 break
             received.append((frame.extras["stamp_ns"], time.time_ns()))
+        counters = mapper.counters
+        mapper.close()  # before the publisher's margin: nothing more is counted
         sent = publisher_result(pub, timeout=60.0)
     finally:
         mapper.close()
         if pub.poll() is None:
             pub.kill()
-    counters = mapper.counters
-    latencies = latencies_ms(received, sent.pop("published"))
+    published = sent.pop("published")
+    latencies = latencies_ms(received, published)
+    last = max((stamp for stamp, _ in received), default=0)
+    offered = sum(1 for stamp, _ in published if stamp <= last)  # published while it listened
     measured = latencies[args.warmup :]
     if not measured:
         print(f"no frame measured (received {len(received)} of {total}; counters {counters})")
@@ -241,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
     med, p95 = statistics.median(measured), percentile(measured, 95)
     report = {
         "frames_measured": len(measured),
-        "frames_sent": sent["sent"],
+        "frames_sent": offered,
+        "frames_lost": offered - len(received),
         "frames_received": len(received),
         "latency_ms": {"median": med, "p95": p95, "max": max(measured), "min": min(measured)},
         "target_ms": TARGET_MS,
@@ -255,7 +261,10 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": os.cpu_count(),
     }
     print(f"wire latency, 640x480 RGB-D over Zenoh tcp loopback ({report['mode']}, {args.rate:g} Hz)")
-    print(f"  frames: {len(measured)} measured, {len(received)} of {sent['sent']} sent received")
+    print(
+        f"  frames: {len(measured)} measured, {len(received)} of {offered} sent received "
+        f"({offered - len(received)} never assembled)"
+    )
     print(
         f"  publish -> assembled in queue: median {med:.2f} ms, p95 {p95:.2f} ms, max {max(measured):.2f} ms"
     )
