@@ -198,7 +198,14 @@ def faulty_run(tmp_path_factory):
         mapper.kill()
         robot.kill()
         saboteur.close()
-    return {"rc": rc, "robot_rc": robot_rc, "mapper": mapper, "robot": robot, "out": out, "sent": saboteur.sent}
+    return {
+        "rc": rc,
+        "robot_rc": robot_rc,
+        "mapper": mapper,
+        "robot": robot,
+        "out": out,
+        "sent": saboteur.sent,
+    }
 
 
 @pytest.mark.slow

@@ -109,7 +109,12 @@ def start_mapper(out: Path, port: int, *overrides: str, config: Path = WIRE) -> 
     """``octosplat run`` of ``config`` into ``out``, connected to a robot on ``port``."""
     sets = [
         a
-        for o in (*SMALL, f"transport.connect={json.dumps([f'tcp/127.0.0.1:{port}'])}", *overrides)
+        for o in (
+            *SMALL,
+            "output.report=false",  # no figures: the tests read metrics.json
+            f"transport.connect={json.dumps([f'tcp/127.0.0.1:{port}'])}",
+            *overrides,
+        )
         for a in ("--set", o)
     ]
     return Proc(["run", str(config), "--out", str(out), "--no-progress", *sets])
