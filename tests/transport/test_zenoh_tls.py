@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime
 import ipaddress
+import json
 import socket
 import time
 from pathlib import Path
@@ -308,3 +309,52 @@ def test_the_defaults_stay_on_plain_loopback():
     assert cfg.tls is None and cfg.auth is None
     assert cfg.connect == ["tcp/127.0.0.1:7447"] and cfg.listen == [] and not cfg.multicast_scouting
     assert security_settings(cfg.tls, cfg.auth, cfg.connect, cfg.listen) == {}
+
+
+# -- deploy/zenoh-bridge-tls.json5: the bridge's side of the same link ---------------------------
+
+
+def test_the_tls_bridge_config_admits_the_mapper_config_it_documents(pki, monkeypatch):
+    """deploy/zenoh-bridge-tls.json5, with this test's files and port, serves a mapper configured
+    as its header says: same Zenoh key names, same topics as the plain bridge config."""
+    import zenoh
+
+    from octosplat.io.bag_topics import BagTopics
+    from octosplat.io.ros_messages import frame_messages, typestore
+    from octosplat.transport.zenoh_transport import topic_key
+
+    deploy = Path(__file__).resolve().parents[2] / "deploy"
+    plain = zenoh.Config.from_file(str(deploy / "zenoh-bridge.json5"))
+    bridge_cfg = zenoh.Config.from_file(str(deploy / "zenoh-bridge-tls.json5"))
+    assert json.loads(bridge_cfg.get_json("plugins")) == json.loads(plain.get_json("plugins"))
+    assert all(e.startswith("tls/") for e in json.loads(bridge_cfg.get_json("listen/endpoints")))
+    tls_set = {k for k, v in json.loads(bridge_cfg.get_json("transport/link/tls")).items() if v is not None}
+    assert {"listen_certificate", "listen_private_key"} <= tls_set <= set(ZenohTls.model_fields)
+    assert json.loads(bridge_cfg.get_json("transport/auth/usrpwd/dictionary_file"))
+
+    port = _free_port()
+    good = pki["good"]
+    for key, value in {
+        "listen/endpoints": [f"tls/127.0.0.1:{port}"],
+        "transport/link/tls/listen_certificate": good["cert"],
+        "transport/link/tls/listen_private_key": good["key"],
+        "transport/auth/usrpwd/dictionary_file": pki["users"],
+    }.items():
+        bridge_cfg.insert_json5(key, json.dumps(value))
+    bridge = zenoh.open(bridge_cfg)
+    monkeypatch.setenv(PASSWORD_ENV, "right-password")
+    mapper = _mapper(f"tls/127.0.0.1:{port}", good["ca"])
+    ts, topics = typestore(), BagTopics()
+    try:
+        got, deadline, i = None, time.monotonic() + 15.0, 0
+        while got is None and time.monotonic() < deadline:
+            for topic, msg in frame_messages(_frame(i), topics, 1_000_000_000 + i * 100_000_000):
+                if topic in (topics.color, topics.depth, topics.camera_info, topics.pose):
+                    bridge.put(topic_key("", topic), bytes(ts.serialize_cdr(msg, msg.__msgtype__)))
+            i += 1
+            got = mapper.next_frame(timeout=0.2)
+        assert got is not None, mapper.stats
+        np.testing.assert_array_equal(got.rgb, _frame(round((got.timestamp - 1.0) / 0.1)).rgb)
+    finally:
+        mapper.close()
+        bridge.close()
