@@ -7,6 +7,8 @@ into a run, and serve until Ctrl-C (or for a given time).
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -27,8 +29,15 @@ def start_viewer(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT) -> MapViewe
     return viewer
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def serve(viewer: MapViewer, seconds: float | None = None) -> None:
-    """Keep serving until Ctrl-C, or for ``seconds``; then stop the server (the port is freed)."""
+    """Keep serving until Ctrl-C or SIGTERM, or for ``seconds``; then stop the server (the port
+    is freed)."""
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     print(
         "viewer: serving; press Ctrl-C to stop" if seconds is None else f"viewer: serving {seconds:g} s",
         flush=True,
@@ -41,6 +50,8 @@ def serve(viewer: MapViewer, seconds: float | None = None) -> None:
         pass
     finally:
         viewer.stop()
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def view_run_folder(folder: str | Path, host: str, port: int, seconds: float | None = None) -> int:
