@@ -10,6 +10,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +19,12 @@ import pytest
 
 from octosplat.cli import main
 from octosplat.core.errors import ValidationError
-from octosplat.scaffold import backbone_plugin_names, new_backbone_plugin, validate_backbone_name
+from octosplat.scaffold import (
+    backbone_plugin_names,
+    new_backbone_plugin,
+    render_backbone_plugin,
+    validate_backbone_name,
+)
 from octosplat.splat.conformance import BackboneConformance, conformance_checks
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -109,6 +115,27 @@ def test_smoke_pipeline_maps_with_the_scaffolded_backbone(installed):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["viewpoints"] == 4 and metrics["num_gaussians"] > 1000
     assert 0.0 <= metrics["f1"] <= 1.0
+
+
+def _methods(source: str, class_name: str) -> dict[str, str]:
+    """{method name: AST dump of its body without the docstring} of ``class_name`` in ``source``."""
+    (cls,) = [n for n in ast.walk(ast.parse(source)) if isinstance(n, ast.ClassDef) and n.name == class_name]
+    out = {}
+    for node in cls.body:
+        if isinstance(node, ast.FunctionDef):
+            body = node.body[1:] if ast.get_docstring(node) is not None else node.body
+            out[node.name] = ast.dump(ast.Module(body=body, type_ignores=[]))
+    return out
+
+
+def test_scaffolded_backbone_is_the_guide_backbone():
+    """The scaffold's model is the guide's ``LogitBlobs``, method for method (docstrings aside)."""
+    guide = (ROOT / "docs" / "writing-plugins.md").read_text()
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", guide, re.S) if "class LogitBlobs" in b]
+    names = backbone_plugin_names("logit_blobs")
+    scaffold = render_backbone_plugin(names)[f"{names.package}/backbone.py"]
+    expected = _methods(block, "LogitBlobs")
+    assert len(expected) == 9 and _methods(scaffold, names.backbone_class) == expected
 
 
 # ----------------------------------------------------------------------------- names and folders
