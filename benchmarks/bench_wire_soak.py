@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     windows: dict[int, list[float]] = {}
     for stamp, t_recv in received:
         if stamp in t_pub:
-            window = int((t_pub[stamp] - t_first) // 10**10) * 10
+            window = min(int((t_pub[stamp] - t_first) // 10**10), int(args.seconds // 10 - 1e-9)) * 10
             windows.setdefault(window, []).append((t_recv - t_pub[stamp]) / 1e6)
     rss = [r / MIB for _, r, _ in samples]
     report = {
