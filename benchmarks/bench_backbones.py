@@ -7,7 +7,8 @@ Each backbone is built from the plugin registry exactly as the pipeline builds i
   ``initial_rows`` at the same N pixels of one toy-scene keyframe (drawn with replacement, the
   centres jittered by the same 1 mm noise), pruning off, no mixins. The backbones take turns
   within every repeat, so a change of machine load falls on all of them alike; medians of
-  ``--repeats`` after ``--warmup`` iterations, and each backbone's ratio to SGS (target: <= 2x);
+  ``--repeats`` after ``--warmup`` iterations of the wall and the process CPU milliseconds, and
+  each backbone's ratio to SGS (target: <= 2x);
 * **seconds per viewpoint** with both mixins (``robust_mapping``, ``background_pruning``):
   ``add_frame`` + ``optimize(K)`` for ``--viewpoints`` toy-scene viewpoints (640x480 frames
   mapped at 320x240, depth noise 1 cm at 1 m, object-level label noise P = 0.7), the backbones
@@ -76,20 +77,22 @@ def with_primitives(name: str, n: int, width: int, height: int, seed: int) -> Ga
     return backbone
 
 
-def time_iterations(names: list[str], n: int, args: argparse.Namespace) -> dict[str, list[float]]:
-    """Milliseconds of each ``optimize(1)`` per backbone, taking turns, after the warm-up."""
+def time_iterations(names: list[str], n: int, args: argparse.Namespace) -> dict[str, dict[str, list[float]]]:
+    """Wall and process-CPU milliseconds of each ``optimize(1)`` per backbone, taking turns, after
+    the warm-up."""
     backbones = {name: with_primitives(name, n, args.width, args.height, args.seed) for name in names}
     for backbone in backbones.values():
         backbone.optimize(args.warmup)
-    ms: dict[str, list[float]] = {name: [] for name in names}
+    out: dict[str, dict[str, list[float]]] = {name: {"ms": [], "cpu_ms": []} for name in names}
     for _ in range(args.repeats):
         for name, backbone in backbones.items():
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             stats = backbone.optimize(1)
-            ms[name].append((time.perf_counter() - t0) * 1e3)
+            out[name]["ms"].append((time.perf_counter() - t0) * 1e3)
+            out[name]["cpu_ms"].append((time.process_time() - c0) * 1e3)
             if stats["iterations"] != 1 or backbone.num_gaussians != n:
                 raise RuntimeError(f"{name}: step skipped or Gaussians changed ({stats})")
-    return ms
+    return out
 
 
 def time_viewpoints(names: list[str], args: argparse.Namespace) -> dict[str, dict[str, list[float]]]:
@@ -115,7 +118,7 @@ def time_viewpoints(names: list[str], args: argparse.Namespace) -> dict[str, dic
 
 
 def _ratio(value: float, base: float | None) -> str:
-    if base is None:
+    if not base:
         return "   -  "
     r = value / base
     return f"{r:5.2f}x{' (> target)' if r > TARGET_RATIO else ''}"
@@ -145,29 +148,35 @@ def main(argv: list[str] | None = None) -> int:
     if BASELINE in names:  # the baseline first, so its row heads every table
         names = [BASELINE] + [n for n in names if n != BASELINE]
     result: dict[str, Any] = {"backbones": names, "iterations": {}, "viewpoints": {}}
-    print(f"{args.width}x{args.height}, median ms per mapping iteration over {args.repeats} (no mixins)")
-    print(f"{'N':>8} {'backbone':<12} {'median ms':>10} {'min ms':>8}  vs {BASELINE}")
+    print(f"{args.width}x{args.height}, ms per mapping iteration, medians of {args.repeats} (no mixins)")
+    print(f"{'N':>8} {'backbone':<12} {'wall ms':>9} {'min ms':>8} {'cpu ms':>8}  vs {BASELINE} (wall, cpu)")
     for n in args.sizes:
-        ms = time_iterations(names, n, args)
-        result["iterations"][str(n)] = ms
-        base = statistics.median(ms[BASELINE]) if BASELINE in ms else None
-        for name, values in ms.items():
-            med = statistics.median(values)
-            print(f"{n:>8} {name:<12} {med:10.1f} {min(values):8.1f}  {_ratio(med, base)}", flush=True)
+        timings = time_iterations(names, n, args)
+        result["iterations"][str(n)] = timings
+        med = {k: {m: statistics.median(v) for m, v in t.items()} for k, t in timings.items()}
+        base = med.get(BASELINE, {})
+        for name, t in timings.items():
+            wall, cpu = med[name]["ms"], med[name]["cpu_ms"]
+            print(
+                f"{n:>8} {name:<12} {wall:9.1f} {min(t['ms']):8.1f} {cpu:8.1f}  "
+                f"{_ratio(wall, base.get('ms'))}, {_ratio(cpu, base.get('cpu_ms'))}",
+                flush=True,
+            )
     if args.viewpoints > 0:
         print(
             f"seconds per viewpoint, {args.viewpoints} viewpoints, {2 * args.width}x{2 * args.height} mapped "
             f"at {args.width}x{args.height}, K = {args.iterations}, mixins {MIXINS} (medians)"
         )
-        print(f"{'backbone':<12} {'wall s':>8} {'cpu s':>8} {'gaussians':>10}  vs {BASELINE} (wall)")
+        print(f"{'backbone':<12} {'wall s':>8} {'cpu s':>8} {'gaussians':>10}  vs {BASELINE} (wall, cpu)")
         vps = time_viewpoints(names, args)
         result["viewpoints"] = vps
-        base = statistics.median(vps[BASELINE]["seconds"]) if BASELINE in vps else None
+        med = {k: {m: statistics.median(v[m]) for m in ("seconds", "cpu_seconds")} for k, v in vps.items()}
+        base = med.get(BASELINE, {})
         for name, v in vps.items():
-            med = statistics.median(v["seconds"])
+            wall, cpu = med[name]["seconds"], med[name]["cpu_seconds"]
             print(
-                f"{name:<12} {med:8.2f} {statistics.median(v['cpu_seconds']):8.2f} "
-                f"{v['gaussians'][-1]:10d}  {_ratio(med, base)}"
+                f"{name:<12} {wall:8.2f} {cpu:8.2f} {v['gaussians'][-1]:10d}  "
+                f"{_ratio(wall, base.get('seconds'))}, {_ratio(cpu, base.get('cpu_seconds'))}"
             )
     load = os.getloadavg()[0]
     result.update(
