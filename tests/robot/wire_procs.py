@@ -95,10 +95,18 @@ class Proc:
         return f"$ octosplat {' '.join(self.args)}\n{self.out.text()[-2000:]}\n{self.err.text()[-4000:]}"
 
 
-def start_robot(port: int, *extra: str, overrides: list[str] = SMALL, ready_s: float = 180) -> Proc:
-    """``octosplat -v sim-robot`` on smoke.yaml listening on ``port``, once it says it is ready."""
+def start_robot(
+    port: int, *extra: str, overrides: list[str] = SMALL, connect: bool = False, ready_s: float = 180
+) -> Proc:
+    """``octosplat -v sim-robot`` on smoke.yaml, once it says it is ready: a router listening on
+    ``port``, or with ``connect`` a peer connecting to a router there."""
     sets = [a for o in overrides for a in ("--set", o)]
-    robot = Proc(["-v", "sim-robot", str(SMOKE), *sets, "--listen", f"tcp/127.0.0.1:{port}", *extra])
+    where = (
+        ["--connect", f"tcp/127.0.0.1:{port}", "--mode", "client"]
+        if connect
+        else ["--listen", f"tcp/127.0.0.1:{port}"]
+    )
+    robot = Proc(["-v", "sim-robot", str(SMOKE), *sets, *where, *extra])
     if not robot.out.wait_for("sim-robot ready", ready_s):
         robot.kill()
         raise AssertionError(f"the robot did not start:\n{robot.report()}")

@@ -123,4 +123,3 @@ def test_a_frame_older_than_the_newest_passed_on_is_dropped_and_counted() -> Non
     _feed(asm, old)
     got = asm.next_frame(0.01)
     assert got is not None and got.extras["stamp_ns"] == 5 * SEC and got.frame_id == 2
-
