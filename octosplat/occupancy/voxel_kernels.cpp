@@ -209,33 +209,58 @@ inline void ray_end(const double* O, const int64_t* key, bool hit, double R, dou
   for (int a = 0; a < 3; ++a) E[a] = O[a] + (dv[a] / len) * R;
 }
 
-// Open-addressing hash from packed key to slot id.
+// Open-addressing hash from packed key to slot id. It starts small and doubles at half load: a frame
+// has far fewer distinct end voxels than key changes along its pixel rows, and a table that fits in
+// cache is what keeps the lookups cheap.
 struct KeyTable {
-  std::vector<int64_t> keys;
-  std::vector<int32_t> slots;
+  struct Entry {
+    int64_t key;
+    int32_t slot;
+  };
+  std::vector<Entry> entries;
   int64_t mask;
+  int64_t count = 0;
   int bits;
   explicit KeyTable(int64_t expected) {
     int64_t cap = 16;
     bits = 4;
     while (cap < 2 * expected) cap <<= 1, ++bits;
-    keys.assign(cap, -1);
-    slots.assign(cap, -1);
+    entries.assign(cap, Entry{-1, -1});
     mask = cap - 1;
+  }
+  inline int64_t home(int64_t key) const {
+    const uint64_t h = uint64_t(key) * 0x9E3779B97F4A7C15ull;  // Fibonacci hashing: keep the top bits
+    return int64_t(h >> (64 - bits));
+  }
+  void grow() {
+    std::vector<Entry> old(entries.size() * 2, Entry{-1, -1});
+    old.swap(entries);
+    ++bits;
+    mask = int64_t(entries.size()) - 1;
+    for (const Entry& e : old) {
+      if (e.key == -1) continue;
+      int64_t pos = home(e.key);
+      while (entries[pos].key != -1) pos = (pos + 1) & mask;
+      entries[pos] = e;
+    }
   }
   // Slot of `key`, inserting `next` when absent (then *inserted = true).
   inline int32_t find_or_insert(int64_t key, int32_t next, bool* inserted) {
-    const uint64_t h = uint64_t(key) * 0x9E3779B97F4A7C15ull;  // Fibonacci hashing: keep the top bits
-    int64_t pos = int64_t(h >> (64 - bits));
+    int64_t pos = home(key);
     while (true) {
-      const int64_t k = keys[pos];
-      if (k == key) {
+      Entry& e = entries[pos];
+      if (e.key == key) {
         *inserted = false;
-        return slots[pos];
+        return e.slot;
       }
-      if (k == -1) {
-        keys[pos] = key;
-        slots[pos] = next;
+      if (e.key == -1) {
+        if (2 * (count + 1) > int64_t(entries.size())) {
+          grow();
+          return find_or_insert(key, next, inserted);
+        }
+        e.key = key;
+        e.slot = next;
+        ++count;
         *inserted = true;
         return next;
       }
@@ -326,7 +351,7 @@ struct Stripe {
       if (packed[idx] != last) ++changes;
       last = packed[idx];
     }
-    KeyTable table(changes);
+    KeyTable table(std::min<int64_t>(changes, 2048));  // grows as needed
     keys.reserve(changes);
     last = -1;
     int32_t slot = -1;
@@ -498,6 +523,75 @@ std::vector<torch::Tensor> frame_ends_points(torch::Tensor points, torch::Tensor
   return collect_ends(pk, optional_labels(labels, n), optional_conf(conf, n), num_classes, O, R, shared_start, threads);
 }
 
+namespace {
+
+// Claim, in the visit bitmap, every voxel of the free segment of one end voxel (see apply_frame): the
+// walk of segment_keys(); the block id is looked up only when the walk enters another block (allocating
+// it on first touch), voxels outside the clip box are skipped. Atomic: claims may race with other threads.
+template <bool Atomic>
+inline void carve_ray(const Grid& g, Allocator& A, uint64_t* vis, const double* O, const int64_t* key, bool hit,
+                      double range_vox, double start) {
+  double E[3], S[3];
+  ray_end(O, key, hit, range_vox, E);
+  for (int a = 0; a < 3; ++a) S[a] = start > 0.0 ? O[a] + (E[a] - O[a]) * start : O[a];
+  // segment_keys(S, E) written out, every quantity in a local: stores to the bitmap cannot alias them
+  int64_t cx = int64_t(std::floor(S[0])), cy = int64_t(std::floor(S[1])), cz = int64_t(std::floor(S[2]));
+  const int64_t ex = int64_t(std::floor(E[0])), ey = int64_t(std::floor(E[1])), ez = int64_t(std::floor(E[2]));
+  if (cx == ex && cy == ey && cz == ez) return;
+  double dx = E[0] - S[0], dy = E[1] - S[1], dz = E[2] - S[2];
+  const double len = std::sqrt((dx * dx + dy * dy) + dz * dz);
+  dx = dx / len, dy = dy / len, dz = dz / len;
+  const int64_t sx = dx > 0.0 ? 1 : (dx < 0.0 ? -1 : 0);
+  const int64_t sy = dy > 0.0 ? 1 : (dy < 0.0 ? -1 : 0);
+  const int64_t sz = dz > 0.0 ? 1 : (dz < 0.0 ? -1 : 0);
+  double tx = BIG, ty = BIG, tz = BIG, ux = BIG, uy = BIG, uz = BIG;
+  if (sx != 0) tx = ((double(cx) + (sx > 0 ? 1.0 : 0.0)) - S[0]) / dx, ux = 1.0 / std::fabs(dx);
+  if (sy != 0) ty = ((double(cy) + (sy > 0 ? 1.0 : 0.0)) - S[1]) / dy, uy = 1.0 / std::fabs(dy);
+  if (sz != 0) tz = ((double(cz) + (sz > 0 ? 1.0 : 0.0)) - S[2]) / dz, uz = 1.0 / std::fabs(dz);
+  const int shift = g.shift, vshift = 3 * g.shift;
+  const int64_t mask = g.mask, d1 = g.dims[1], d2 = g.dims[2];
+  const int64_t lx = g.lo[0], ly = g.lo[1], lz = g.lo[2], hx = g.hi[0], hy = g.hi[1], hz = g.hi[2];
+  const int64_t gx = g.origin[0], gy = g.origin[1], gz = g.origin[2];
+  const int32_t* const block_index = g.block_index;
+  int64_t bx = std::numeric_limits<int64_t>::min(), by = 0, bz = 0, base = -1;
+  const int64_t cap = int64_t(3.0 * len) + 8;
+  for (int64_t n = 0;; ++n) {
+    // visit (cx, cy, cz)
+    if (cx >= lx && cx < hx && cy >= ly && cy < hy && cz >= lz && cz < hz) {
+      if ((cx >> shift) != bx || (cy >> shift) != by || (cz >> shift) != bz) {
+        bx = cx >> shift, by = cy >> shift, bz = cz >> shift;
+        const int64_t c = ((bx - gx) * d1 + (by - gy)) * d2 + (bz - gz);
+        int32_t b = __atomic_load_n(block_index + c, __ATOMIC_ACQUIRE);
+        if (b < 0) b = A.allocate(g, c);
+        base = b < 0 ? -1 : int64_t(b) << vshift;
+      }
+      if (base >= 0) {
+        const int64_t idx = base + ((((cx & mask) << shift) + (cy & mask)) << shift) + (cz & mask);
+        uint64_t* word = vis + (idx >> 6);
+        const uint64_t bit = uint64_t(1) << (idx & 63);
+        // most voxels are claimed already (rays crowd near the camera): test first, write rarely
+        if (!(__atomic_load_n(word, __ATOMIC_RELAXED) & bit)) {
+          if (Atomic) {
+            __atomic_fetch_or(word, bit, __ATOMIC_RELAXED);
+          } else {
+            *word |= bit;
+          }
+        }
+      }
+    }
+    if (n >= cap) break;
+    const bool a01 = tx < ty, a02 = tx < tz, a12 = ty < tz;
+    const bool mx = a01 && a02, my = !a01 && a12, mz = !mx && !my;
+    cx += mx ? sx : 0, cy += my ? sy : 0, cz += mz ? sz : 0;
+    tx += mx ? ux : 0.0, ty += my ? uy : 0.0, tz += mz ? uz : 0.0;
+    if (cx == ex && cy == ey && cz == ez) break;
+    const double tmin = tx < ty ? (tx < tz ? tx : tz) : (ty < tz ? ty : tz);
+    if (tmin > len) break;
+  }
+}
+
+}  // namespace
+
 // Apply one frame: hits first (class = argmax of votes, or unlabelled), then free space along every ray
 // (ray_end(); range_vox is max_range in voxels; a ray is walked from the fraction starts[s] of its length),
 // each voxel at most once. A visit bitmap (one bit per voxel,
@@ -537,7 +631,7 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
   const int32_t fr = int32_t(frame);
   const int64_t m = keys.size(0);
   int64_t n_hit = 0, n_free = 0, clipped = 0;
-#pragma omp parallel for num_threads(threads) schedule(dynamic, 64) reduction(+ : n_hit, clipped) if (m > 4096)
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 64) reduction(+ : n_hit, clipped) if (m > 65536)
   for (int64_t s = 0; s < m; ++s) {
     if (hd[s] <= 0) continue;
     const int64_t* key = kd + 3 * s;
@@ -564,34 +658,27 @@ torch::Tensor apply_frame(torch::Tensor origin_vox, torch::Tensor keys, torch::T
     *P.stamp(idx) = fr;
     ++n_hit;
   }
-#pragma omp parallel for num_threads(threads) schedule(dynamic, 16) reduction(+ : n_free) if (m > 256)
-  for (int64_t s = 0; s < m; ++s) {
-    double E[3], S[3];
-    ray_end(O, kd + 3 * s, hd[s] > 0, range_vox, E);
-    for (int a = 0; a < 3; ++a) S[a] = sd[s] > 0.0 ? O[a] + (E[a] - O[a]) * sd[s] : O[a];
-    // per-ray copies the compiler can keep in registers; the block id is looked up once per block
-    const Grid gl = g;
-    float* const data = P.data;
-    const int64_t stride = C + 1, vshift = 3 * gl.shift;
-    int64_t last_cell = -1, base = -1, freed = 0;
-    segment_keys(S, E, [&](int64_t vx, int64_t vy, int64_t vz) {
-      const int64_t c = gl.cell(vx, vy, vz);
-      if (c < 0) return;
-      if (c != last_cell) {
-        last_cell = c;
-        int32_t b = __atomic_load_n(gl.block_index + c, __ATOMIC_ACQUIRE);
-        if (b < 0) b = A.allocate(gl, c);
-        base = b < 0 ? -1 : int64_t(b) << vshift;
-      }
-      if (base < 0) return;
-      const int64_t idx = base + gl.local(vx, vy, vz);
-      if (!claim(vis, idx)) return;
-      float* hv = data + idx * stride;
-      *reinterpret_cast<int32_t*>(hv + C) = fr;
+  // Free space in two passes. The walks only claim voxels in the visit bitmap (which stays in cache), so
+  // the many repeated visits near the camera touch neither the pool nor each other's cache lines; then one
+  // pass in pool order updates every claimed voxel not yet stamped with this frame (the hits are).
+  if (threads <= 1 || m <= 256) {
+    for (int64_t s = 0; s < m; ++s) carve_ray<false>(g, A, vis, O, kd + 3 * s, hd[s] > 0, range_vox, sd[s]);
+  } else {
+#pragma omp parallel for num_threads(threads) schedule(dynamic, 16)
+    for (int64_t s = 0; s < m; ++s) carve_ray<true>(g, A, vis, O, kd + 3 * s, hd[s] > 0, range_vox, sd[s]);
+  }
+  const int64_t words = A.count * (B3 / 64);
+#pragma omp parallel for num_threads(threads) schedule(static) reduction(+ : n_free) if (words > (int64_t(1) << 16))
+  for (int64_t w = 0; w < words; ++w) {
+    for (uint64_t bits = vis[w]; bits != 0; bits &= bits - 1) {
+      const int64_t idx = w * 64 + __builtin_ctzll(bits);
+      float* hv = P.h(idx);
+      int32_t* st = P.stamp(idx);
+      if (*st == fr) continue;  // a hit of this frame, or freed by an earlier call for this frame
+      *st = fr;
       for (int64_t k = 0; k < C; ++k) hv[k] = std::min(std::max(hv[k] + phi, lmin), lmax);
-      ++freed;
-    });
-    n_free += freed;
+      ++n_free;
+    }
   }
   al[0] = A.count;
   auto out = torch::empty({4}, torch::kInt64);
