@@ -27,7 +27,9 @@ segmenter:
   type: upstream             # use the labels and confidence that arrive with each frame
 
 robot:
-  executor: {type: transport, timeout_s: 30.0}
+  # timeout_s: a goal without a frame at it is skipped; robot_timeout_s: a robot that went away
+  # (killed, restarted) is waited for this long, then the run stops, resumable with --resume
+  executor: {type: transport, timeout_s: 30.0, robot_timeout_s: 60.0}
 
 output:
   dir: runs/smoke_wire
