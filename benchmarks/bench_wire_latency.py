@@ -263,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wire latency, 640x480 RGB-D over Zenoh tcp loopback ({report['mode']}, {args.rate:g} Hz)")
     print(
         f"  frames: {len(measured)} measured, {len(received)} of {offered} sent received "
-        f"({offered - len(received)} never assembled)"
+        f"({offered - len(received)} missed: incomplete or dropped, see the counters)"
     )
     print(
         f"  publish -> assembled in queue: median {med:.2f} ms, p95 {p95:.2f} ms, max {max(measured):.2f} ms"
