@@ -9,7 +9,9 @@ instead) go into ``semantic_voxels`` (``integrate``) and into pyoctomap's
 without ``discretize``), at 0.05 m and 0.01 m. Each repeat builds every map from empty and
 integrates all frames; per-frame wall-clock and CPU times of all repeats are pooled and their
 medians reported. OctoMap's time excludes back-projection; ours includes it. The speed-up compares
-against OctoMap's faster mode. On a shared machine the CPU-time ratio is the steadier number.
+against OctoMap's faster mode, in the same run; the target is a speed-up of at least 5x in wall-clock
+and in CPU time, and each is also printed as a ratio to it (>= 1 meets it). On a shared machine the
+CPU-time ratio is the steadier number.
 
 Scoring: 20 candidates on a 0.4 m sphere around one fruit (from the 0.05 m map of the frames),
 scored with UVC and OSAMCEP.
@@ -33,6 +35,9 @@ sys.path.insert(0, str(ROOT / "tests" / "occupancy"))
 from octosplat.core.geometry import look_at  # noqa: E402
 from octosplat.core.types import CameraIntrinsics, SemanticClass, Target, Viewpoint  # noqa: E402
 from octosplat.occupancy import SemanticVoxelConfig, SemanticVoxelMap  # noqa: E402
+
+SPEEDUP_TARGET = 5.0
+"""Wanted speed-up over OctoMap's faster mode, in wall-clock and in CPU time."""
 
 
 class Timer:
@@ -179,6 +184,7 @@ def main(argv: list[str] | None = None) -> int:
         "integrate one 640x480 frame: median ms per frame, wall (cpu) [each frame's fastest repeat, median]"
     )
     print(f"{'res':>5} {'ours':>23} {'octomap discr.':>24} {'octomap rays':>24} {'speed-up':>24}  memory")
+    targets = []
     for res in (0.05, 0.01):
         r = bench_integration(frames, res, args.repeats, args.threads)
         best = "disc" if r["disc_wall"] <= r["rays_wall"] else "rays"
@@ -189,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         wall, cpu = r[best + "_wall"] / r["ours_wall"], r[best + "_cpu"] / r["ours_cpu"]
         gain = f"{wall:6.1f}x ({cpu:5.1f}x) [{fast:4.1f}x]"
         print(f"{res:5.2f} {ours} {disc} {rays} {gain}  {r['memory_mb']:.1f} MB, {r['voxels']:.0f} voxels")
+        targets.append(f"{res:.2f} m: wall {wall / SPEEDUP_TARGET:.2f}, cpu {cpu / SPEEDUP_TARGET:.2f}")
+    print(f"speed-up / target ({SPEEDUP_TARGET:.0f}x): " + "; ".join(targets))
     print("score 20 candidates: median ms, wall (cpu); goal <= 100 for both at 0.05 m")
     for res in (0.05, 0.01):
         s = bench_scoring(frames, max(args.repeats, 5), args.threads, res)
