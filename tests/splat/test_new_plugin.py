@@ -195,6 +195,16 @@ def test_empty_folder_and_default_folder(tmp_path, monkeypatch):
     assert "octosplat_other_blobs/backbone.py" in _files(tmp_path / "octosplat-other_blobs")
 
 
+def test_scaffolding_imports_no_heavy_library(tmp_path):
+    probe = (
+        "import sys; from octosplat.cli import main; code = main(sys.argv[1:]); "
+        "print(sorted(m for m in ('torch', 'open3d', 'sklearn') if m in sys.modules)); raise SystemExit(code)"
+    )
+    cmd = [sys.executable, "-c", probe, "new-plugin", "backbone", "light_blobs", "--dir", str(tmp_path / "p")]
+    out = _run(cmd, dict(os.environ), tmp_path).stdout
+    assert out.strip().endswith("[]") and (tmp_path / "p" / "octosplat_light_blobs" / "backbone.py").exists()
+
+
 def test_cli_reports_bad_input_without_a_traceback(tmp_path, capsys):
     assert main(["new-plugin", "backbone", "sgs", "--dir", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
