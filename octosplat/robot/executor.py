@@ -40,6 +40,9 @@ log = logging.getLogger(__name__)
 LITE6_JOINT_NAMES = ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6"]
 POLL_S = 0.1
 """Seconds between checks of the robot's link while waiting."""
+GONE_S = 1.0
+"""The robot counts as gone once its link is down this long (a link that blinks while it comes
+up does not make the goal go out twice)."""
 
 
 class RobotLostError(PluginError):
@@ -239,6 +242,7 @@ class TransportExecutor(Executor):
         if reader is None:
             return None
         deadline = time.monotonic() + self.config.timeout_s
+        down_since: float | None = None
         while True:
             got = reader.next_after(seen, min(deadline, time.monotonic() + POLL_S))
             if got is not None:
@@ -248,9 +252,14 @@ class TransportExecutor(Executor):
                 continue
             if reader.closed:
                 return None
-            if not self._robot_connected():
+            now = time.monotonic()
+            if self._robot_connected():
+                down_since = None
+            elif down_since is None:
+                down_since = now
+            elif now - down_since >= GONE_S:
                 raise _Gone()
-            if time.monotonic() >= deadline:
+            if now >= deadline:
                 return None
 
     def execute(self, viewpoint: Viewpoint) -> Frame | None:

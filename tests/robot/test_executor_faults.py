@@ -80,7 +80,7 @@ def test_a_goal_lost_with_the_link_is_sent_again_when_the_robot_is_back(rig):
     _, transport, vp, tmp_path = rig
     ex = _executor(transport, tmp_path, timeout_s=20.0, robot_timeout_s=20.0)
     transport.drop_next = True
-    threading.Timer(0.5, lambda: setattr(transport, "up", True)).start()
+    threading.Timer(1.5, lambda: setattr(transport, "up", True)).start()  # down longer than GONE_S
     t0 = time.monotonic()
     frame = ex.execute(vp)
     assert frame is not None and time.monotonic() - t0 < 10  # not the goal timeout

@@ -43,8 +43,9 @@ def test_a_killed_robot_that_comes_back_lets_the_mission_finish(tmp_path):
     # what the first robot published before it died and what the second one published add up
     second_out = second.out.text()
     published = int(second_out.split("sim-robot: ")[1].split(" frame(s)")[0])
-    assert published in (VIEWPOINTS - 1, VIEWPOINTS)  # the first robot's frame may die with it
-    assert m["transport"]["frames"] == VIEWPOINTS + m["failed_motions"]
+    # the first robot's frame may die with it; no goal is lost or sent twice
+    assert published in (VIEWPOINTS - 1, VIEWPOINTS), mapper.report() + second.report()
+    assert m["failed_motions"] == 0 and m["transport"]["frames"] == VIEWPOINTS, m["transport"]
     assert port_is_free(port)
 
 
