@@ -159,10 +159,14 @@ def test_view_command_serves_the_folder_until_ctrl_c(live):
         while "serving" not in line and time.monotonic() < end and proc.poll() is None:
             line = proc.stdout.readline()
         assert "serving" in line, f"octosplat view did not start (exit {proc.poll()})"
-        dom = dump_dom(f"http://127.0.0.1:{port}/")
         fruits = len((live.out / "fruits.csv").read_text().strip().splitlines()) - 1
+        status = re.compile(rf"fruits {fruits}\b")
+        for _ in range(4):  # on a loaded machine the page may render before the websocket delivers
+            dom = dump_dom(f"http://127.0.0.1:{port}/")
+            if "Gaussian colours" in dom and status.search(dom):
+                break
         assert "Gaussian colours" in dom  # the GUI reached the page
-        assert re.search(rf"fruits {fruits}\b", dom), "the status line of the run did not reach the page"
+        assert status.search(dom), "the status line of the run did not reach the page"
         os.killpg(proc.pid, signal.SIGINT)
         assert proc.wait(30) == 0
     finally:
