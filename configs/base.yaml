@@ -32,6 +32,14 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   # interval +0.041 to +0.083, n = 4), precision +0.26 (+0.11 to +0.40). SGS-SLAM's
   # settings: --set backbone.lr.semantics=2.5e-3 and
   # backbone.mixins=[{type: robust_mapping, evidence_steps: false}, background_pruning].
+  # background_pruning removes Gaussians whose class probabilities lie closer than
+  # threshold 0.3 to background (L2 to the one-hot over sqrt 2, the same on every backbone). The
+  # authors' rule, colour distance over sqrt 3 below 0.2 in SGS's semantic-colour space, selects on
+  # row 1 the set a probability threshold of 0.19 selects (IoU 0.96); calibrated on row 1 under
+  # seg/none on one fixed trajectory (docs/robustness.md): threshold 0.19 / 0.3 / 0.4 / 0.5 gave
+  # F1 0.664 / 0.668 / 0.660 / 0.649 with 223k / 182k / 167k / 152k Gaussians (vanilla 378k).
+  # The authors' rule: mixins=[robust_mapping, {type: background_pruning,
+  # distance: semantic_color, threshold: 0.2}].
 
 gains:
   exploration: {type: uvc}         # unknown voxel count, frontier and row-prior views

@@ -128,7 +128,7 @@ class BackgroundPruningConfig(PluginConfig):
 
     type: Literal["background_pruning"] = "background_pruning"
     threshold: float = Field(
-        0.19,
+        0.3,
         ge=0.0,
         le=1.0,
         description="Remove Gaussians closer than this to the label (distance in [0, 1], see 'distance').",

@@ -71,13 +71,13 @@ def _grads(mixins: list, targets: MappingTargets, view: RenderedView) -> Rendere
 
 def test_mixins_resolve_from_names_dicts_and_objects() -> None:
     cls = get_registry().get("backbone", "sgs")
-    cfg = cls.Config(mixins=["robust_mapping", {"type": "background_pruning", "threshold": 0.3}])
+    cfg = cls.Config(mixins=["robust_mapping", {"type": "background_pruning", "threshold": 0.25}])
     assert isinstance(cfg.mixins[0], RobustMappingConfig)
-    assert isinstance(cfg.mixins[1], BackgroundPruningConfig) and cfg.mixins[1].threshold == 0.3
+    assert isinstance(cfg.mixins[1], BackgroundPruningConfig) and cfg.mixins[1].threshold == 0.25
     dumped = cfg.model_dump()
     assert dumped["mixins"][1] == {
         "type": "background_pruning",
-        "threshold": 0.3,
+        "threshold": 0.25,
         "distance": "probability",
         "label": 0,
     }
@@ -208,10 +208,10 @@ def test_background_pruning_removes_exactly_the_gaussians_near_background_in_pro
     onehot = torch.zeros_like(probs)
     onehot[:, 0] = 1.0
     distance = (probs - onehot).norm(dim=1) / 2**0.5  # written out: the contract's definition
-    assert BackgroundPruningConfig().threshold == 0.19
-    expected_left = colours[distance >= 0.19]
+    assert BackgroundPruningConfig().threshold == 0.3
+    expected_left = colours[distance >= 0.3]
     removed = backbone.prune()
-    assert removed == int((distance < 0.19).sum()) >= n // 3
+    assert removed == int((distance < 0.3).sum()) >= n // 3
     assert torch.equal(backbone.store["semantics"].detach(), expected_left)
 
 
