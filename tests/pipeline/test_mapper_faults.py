@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from state_compare import assert_same_state, canonical_voxels
 
 from octosplat.core.interfaces import BuildContext
 from octosplat.occupancy import SemanticVoxelConfig, SemanticVoxelMap
@@ -20,24 +21,6 @@ from octosplat.splat.backbone import GaussianBackbone
 from octosplat.splat.toy_scene import toy_frames
 
 W, H = 32, 24
-
-
-def assert_same_state(a, b, path: str = "state") -> None:
-    """Two state_dicts are bit-identical (tensors and arrays compared by value and dtype)."""
-    if isinstance(a, dict):
-        assert set(a) == set(b), path
-        for k in a:
-            assert_same_state(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            assert_same_state(x, y, f"{path}[{i}]")
-    elif torch.is_tensor(a):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), path
-    elif isinstance(a, np.ndarray):
-        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), path
-    else:
-        assert a == b, f"{path}: {a!r} != {b!r}"
 
 
 def components(iterations: int = 3) -> Components:
@@ -60,7 +43,7 @@ def components(iterations: int = 3) -> Components:
 
 
 def states(c: Components) -> tuple[dict, dict]:
-    return c.occupancy.state_dict(), c.backbone.state_dict()
+    return canonical_voxels(c.occupancy.state_dict()), c.backbone.state_dict()
 
 
 def map_frames(c: Components, frames, *, parallel: bool = True, record: MappingLog | None = None):
@@ -253,5 +236,8 @@ def test_a_replay_over_a_bag_with_one_poisoned_frame_writes_every_output_for_the
     assert json.loads((out / "metrics.json").read_text())["frames_dropped"] == {"splats.RuntimeError": 1}
     assert len((out / "timings.csv").read_text().strip().splitlines()) == 1 + 3
     assert_same_state(seen["good"].backbone.state_dict(), seen["all"].backbone.state_dict())
-    assert_same_state(seen["good"].occupancy.state_dict(), seen["all"].occupancy.state_dict())
+    assert_same_state(
+        canonical_voxels(seen["good"].occupancy.state_dict()),
+        canonical_voxels(seen["all"].occupancy.state_dict()),
+    )
     assert len(read_gaussian_ply(out / "gaussians.ply").means) == seen["all"].backbone.num_gaussians

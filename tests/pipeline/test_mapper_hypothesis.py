@@ -11,6 +11,7 @@ import torch
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from state_compare import assert_same_state as same
 
 from octosplat.core.interfaces import BuildContext
 from octosplat.core.types import FOCAL_RATIO_RANGE, MAX_TRANSLATION_M, CameraIntrinsics, Frame
@@ -170,23 +171,6 @@ def components() -> Components:
 
 
 # ----------------------------------------------------------------------------- checks
-
-
-def same(a, b, path: str = "state") -> None:
-    if isinstance(a, dict):
-        assert set(a) == set(b), path
-        for k in a:
-            same(a[k], b[k], f"{path}.{k}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            same(x, y, f"{path}[{i}]")
-    elif torch.is_tensor(a):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), path
-    elif isinstance(a, np.ndarray):
-        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b), path
-    else:
-        assert a == b, f"{path}: {a!r} != {b!r}"
 
 
 def assert_all_finite(c: Components) -> None:
