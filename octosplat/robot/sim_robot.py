@@ -123,7 +123,9 @@ class SimRobot:
         self._last_stamp = 0
         self._events: queue.Queue[tuple[str, bytes]] = queue.Queue()
         self._closed = False
-        self.session = open_session(mode, self.connect, self.listen)
+        # the pipeline's Zenoh TLS and password settings secure the robot's side of the link too
+        tls, auth = getattr(config.transport, "tls", None), getattr(config.transport, "auth", None)
+        self.session = open_session(mode, self.connect, self.listen, tls=tls, auth=auth)
         try:
             self._declare()
         except BaseException:

@@ -158,3 +158,26 @@ def test_upstream_segmenter_passes_labels_on_and_refuses_unsegmented_frames():
     out = seg.segment(frame.with_segmentation(labels, np.full((H, W), 0.5, np.float32)))
     np.testing.assert_array_equal(out.labels, labels)
     assert out.labels.dtype == np.int64 and out.confidence.dtype == np.float32
+
+
+def test_the_robot_takes_the_pipelines_tls_settings(tmp_path):
+    """The robot's side of the link uses transport.tls / transport.auth: a missing certificate is
+    named before any port is opened."""
+    from octosplat.robot.sim_robot import SimRobot
+
+    missing = tmp_path / "robot.pem"
+    (tmp_path / "ca.pem").write_text("-----BEGIN CERTIFICATE-----\n")
+    cfg = load_config(
+        SMOKE,
+        [
+            "camera.width=48",
+            "camera.height=36",
+            "transport.type=zenoh",
+            "transport.connect=[tls/127.0.0.1:7447]",
+            f"transport.tls.root_ca_certificate={tmp_path / 'ca.pem'}",
+            f"transport.tls.listen_certificate={missing}",
+            f"transport.tls.listen_private_key={tmp_path / 'robot.key'}",
+        ],
+    )
+    with pytest.raises(ValidationError, match=r"transport\.tls\.listen_certificate.*robot\.pem"):
+        SimRobot(cfg, listen=[f"tls/127.0.0.1:{_free_port()}"])
