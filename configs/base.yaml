@@ -38,6 +38,8 @@ backbone:                    # semantic Gaussian Splatting for the reconstructio
   # row 1 the set a probability threshold of 0.19 selects (IoU 0.96); calibrated on row 1 under
   # seg/none on one fixed trajectory (docs/robustness.md): threshold 0.19 / 0.3 / 0.4 / 0.5 gave
   # F1 0.664 / 0.668 / 0.660 / 0.649 with 223k / 182k / 167k / 152k Gaussians (vanilla 378k).
+  # Checked on rows 2, 3, 5, 6 (combined noise, paired against the colour rule on the same frames,
+  # n = 4): F1 -0.002 (95% t interval -0.004 to -0.000), Gaussians -12.8% (-20.9% to -4.7%).
   # The authors' rule: mixins=[robust_mapping, {type: background_pruning,
   # distance: semantic_color, threshold: 0.2}].
 
