@@ -37,7 +37,10 @@ def serve(viewer: MapViewer, seconds: float | None = None) -> None:
     """Keep serving until Ctrl-C or SIGTERM, or for ``seconds``; then stop the server (the port
     is freed)."""
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
+    # SIGINT too: a process started in the background by a non-interactive shell inherits SIGINT
+    # ignored, and Ctrl-C (or `kill -INT`) must still stop the viewer
+    stops = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.signal(sig, _interrupt) for sig in stops} if main_thread else {}
     print(
         "viewer: serving; press Ctrl-C to stop" if seconds is None else f"viewer: serving {seconds:g} s",
         flush=True,
@@ -50,8 +53,8 @@ def serve(viewer: MapViewer, seconds: float | None = None) -> None:
         pass
     finally:
         viewer.stop()
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def view_run_folder(folder: str | Path, host: str, port: int, seconds: float | None = None) -> int:

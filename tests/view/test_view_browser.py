@@ -152,6 +152,8 @@ def test_view_command_serves_the_folder_until_ctrl_c(live):
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
+        # as a background job of a non-interactive shell starts it: SIGINT ignored on entry
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     try:
         line = ""
