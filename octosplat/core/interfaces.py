@@ -409,6 +409,25 @@ class GroundTruthScene(Scene):
         scene's clock (the next :meth:`observe` is unaffected)."""
 
 
+class MultiRowScene(Scene):
+    """A scene of crop rows that one mission maps one after the other (``mission.rows``): the
+    capability per-row submaps need, checked once when the run is built."""
+
+    @abc.abstractmethod
+    def row_ids(self) -> list[int]:
+        """The numbers of the scene's mapped crop rows, in the order they stand."""
+
+    @abc.abstractmethod
+    def row_scene(self, row: int) -> Scene:
+        """The scene around row ``row``: its :meth:`~Scene.base_waypoints`, and, where this scene
+        is a :class:`GroundTruthScene`, a :class:`GroundTruthScene` of that row's fruits alone.
+        Observing it observes this scene (one world, one clock); it holds no state of its own.
+
+        Raises:
+            ValidationError: naming ``row`` when the scene has no such row.
+        """
+
+
 class NoiseModelScene(Scene):
     """A scene that knows its sensor's noise model (a simulator): the capability fixed-trajectory
     comparisons need, where one recorded trajectory is mapped under several noise conditions."""

@@ -1,14 +1,17 @@
-"""Where things stand in each simulated scene: the six greenhouse crop rows of the paper, the lab
-with four synthetic plants, and the greenhouse with eight potted bell peppers.
+"""Where things stand in each simulated scene: the six greenhouse crop rows of the paper (one, or
+several side by side), the lab with four synthetic plants, and the greenhouse with eight potted
+bell peppers.
 
-Every layout is a pure function of its arguments (row, replica, seed): plant models come from
+Every layout is a pure function of its arguments (rows, replica, seed): plant models come from
 (seed, row, plant), plant orientations from (seed, row, replica, plant), so the five replicas
 of a row share their plants and differ in how each plant is turned, as in the paper. World
-frame: z up, metres, the mapped row along +x on y = 0 (see :mod:`octosplat.sim.world`).
+frame: z up, metres, the (first) mapped row along +x on y = 0, further rows at +y
+(see :mod:`octosplat.sim.world`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,26 +40,61 @@ POTS_FRUITS = (("green_pepper", 1.0), ("red_pepper", 1.0), ("yellow_pepper", 1.0
 """Fruit colours of the potted greenhouse plants."""
 
 
+@dataclass(frozen=True)
+class RowSpan:
+    """Where one mapped crop row stands.
+
+    Attributes:
+        row: the row's number (greenhouse rows 1-6; 1 in the scenes of one row).
+        start: [3] start of the row's centre line on the ground (first plant), metres.
+        end: [3] end of it (last plant), metres.
+        half_width: distance from the centre line to the outer plant stems, metres (0 for a
+            single line of plants, half the gap for two lines of pots).
+        plant_height: mean height of the row's plants above the ground, metres.
+        plants: indices of the row's plants in the world (``World.plant_poses``).
+    """
+
+    row: int
+    start: np.ndarray
+    end: np.ndarray
+    half_width: float
+    plant_height: float
+    plants: tuple[int, ...]
+
+
 @dataclass
 class Layout:
     """A placed scene.
 
     Attributes:
         world: the geometry, not yet flattened.
-        row_start: [3] start of the mapped row's centre line on the ground (first plant), metres.
-        row_end: [3] end of it (last plant), metres.
-        half_width: distance from the centre line to the outer plant stems, metres (0 for a
-            single line of plants, half the gap for two lines of pots).
-        plant_height: mean height of the mapped plants above the ground, metres.
+        rows: the mapped rows, in the order they stand (along +y).
         lighting: sun and sky of the scene.
     """
 
     world: W.World
-    row_start: np.ndarray
-    row_end: np.ndarray
-    half_width: float
-    plant_height: float
+    rows: list[RowSpan]
     lighting: Lighting
+
+    @property
+    def row_start(self) -> np.ndarray:
+        """[3] start of the first mapped row's centre line on the ground, metres."""
+        return self.rows[0].start
+
+    @property
+    def row_end(self) -> np.ndarray:
+        """[3] end of the first mapped row's centre line, metres."""
+        return self.rows[0].end
+
+    @property
+    def half_width(self) -> float:
+        """Half width of the first mapped row, metres."""
+        return self.rows[0].half_width
+
+    @property
+    def plant_height(self) -> float:
+        """Mean plant height of the first mapped row, metres."""
+        return self.rows[0].plant_height
 
 
 def _yaws(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -86,6 +124,47 @@ def _neighbour_row(
         world.add_fixture(g)
 
 
+def _crop_row(world: W.World, row: int, replica: int, seed: int, y: float, plant_spacing: float) -> RowSpan:
+    """Place greenhouse row ``row`` (its plants and pots) on the line at ``y``, plants every
+    ``plant_spacing`` m from x = 0."""
+    variant, n = ROW_VARIANTS[row], ROW_PLANTS[row]
+    yaw = _yaws(np.random.default_rng([seed, row, replica, 2]), n)
+    xs = np.arange(n) * plant_spacing
+    heights, plants = [], []
+    for i, x in enumerate(xs):
+        plant = P.grow(variant, np.random.default_rng([seed, row, i, 1]))
+        heights.append(plant.height)
+        plants.append(world.add_plant(plant, W.pose(x, y, W.SOIL_LEVEL, yaw[i])))
+    for g in W.pots(np.stack([xs, np.full(n, y)], 1), np.random.default_rng([seed, row, 3])):
+        world.add_fixture(g)
+    return RowSpan(
+        row,
+        np.array([0.0, y, 0.0]),
+        np.array([xs[-1], y, 0.0]),
+        0.0,
+        float(np.mean(heights)) + W.SOIL_LEVEL,
+        tuple(plants),
+    )
+
+
+def check_greenhouse_rows(rows: Sequence[int]) -> list[int]:
+    """``rows`` as a list after checking it names greenhouse rows, each once.
+
+    Raises:
+        ValueError: for an empty list, a row outside 1..6 or a row listed twice.
+    """
+    rows = [int(r) for r in rows]
+    if not rows:
+        raise ValueError("at least one row is needed, got []")
+    for r in rows:
+        if r not in ROW_VARIANTS:
+            raise ValueError(f"row {r} is not a greenhouse row (rows are 1..{NUM_ROWS}), got {rows}")
+    twice = sorted({r for r in rows if rows.count(r) > 1})
+    if twice:
+        raise ValueError(f"row {twice[0]} is listed more than once, got {rows}")
+    return rows
+
+
 def greenhouse_row(
     row: int,
     replica: int,
@@ -101,31 +180,41 @@ def greenhouse_row(
     """
     if row not in ROW_VARIANTS:
         raise ValueError(f"row must be in 1..{NUM_ROWS}, got {row}")
-    variant, n = ROW_VARIANTS[row], ROW_PLANTS[row]
-    world = W.World(seed=seed * 1000 + row * 10 + replica)
-    yaw = _yaws(np.random.default_rng([seed, row, replica, 2]), n)
-    xs = np.arange(n) * plant_spacing
-    heights = []
-    for i, x in enumerate(xs):
-        plant = P.grow(variant, np.random.default_rng([seed, row, i, 1]))
-        heights.append(plant.height)
-        world.add_plant(plant, W.pose(x, 0.0, W.SOIL_LEVEL, yaw[i]))
-    for g in W.pots(np.stack([xs, np.zeros(n)], 1), np.random.default_rng([seed, row, 3])):
-        world.add_fixture(g)
-    x_range = (-1.0, xs[-1] + 1.0)
+    return greenhouse_rows([row], replica, seed, plant_spacing, row_spacing, neighbours)
+
+
+def greenhouse_rows(
+    rows: Sequence[int],
+    replica: int,
+    seed: int,
+    plant_spacing: float = 0.5,
+    row_spacing: float = 2.0,
+    neighbours: bool = True,
+) -> Layout:
+    """Several of the paper's greenhouse crop rows side by side in one world, in one replica.
+
+    The i-th row of ``rows`` stands on y = i * ``row_spacing`` (the first on y = 0) with plants
+    every ``plant_spacing`` m from x = 0, each row with the plants and orientations it has alone
+    (:func:`greenhouse_row`); background rows of the outer rows' crops stand one ``row_spacing``
+    beyond them. One row gives exactly :func:`greenhouse_row`'s world.
+
+    Raises:
+        ValueError: for an empty list, an unknown row or a row listed twice.
+    """
+    rows = check_greenhouse_rows(rows)
+    world = W.World(seed=seed * 1000 + rows[0] * 10 + replica)
+    spans = [_crop_row(world, r, replica, seed, i * row_spacing, plant_spacing) for i, r in enumerate(rows)]
+    x_end = max(span.end[0] for span in spans)
+    y_last = spans[-1].start[1]
+    x_range = (-1.0, x_end + 1.0)
     if neighbours:
-        for side, y in enumerate((-row_spacing, row_spacing)):
-            _neighbour_row(world, variant, y, x_range, plant_spacing, (seed, row, replica, 10 + side))
-    for g in W.ground((-1.5, xs[-1] + 1.5), (-row_spacing - 0.5, row_spacing + 0.5), (0.36, 0.28, 0.21)):
+        outer = ((-row_spacing, rows[0]), (y_last + row_spacing, rows[-1]))
+        for side, (y, r) in enumerate(outer):
+            _neighbour_row(world, ROW_VARIANTS[r], y, x_range, plant_spacing, (seed, r, replica, 10 + side))
+    y_range = (-row_spacing - 0.5, y_last + row_spacing + 0.5)
+    for g in W.ground((-1.5, x_end + 1.5), y_range, (0.36, 0.28, 0.21)):
         world.add_fixture(g)
-    return Layout(
-        world,
-        np.array([0.0, 0.0, 0.0]),
-        np.array([xs[-1], 0.0, 0.0]),
-        0.0,
-        float(np.mean(heights)) + W.SOIL_LEVEL,
-        Lighting(sun_elevation_deg=60.0, sun_azimuth_deg=35.0),
-    )
+    return Layout(world, spans, Lighting(sun_elevation_deg=60.0, sun_azimuth_deg=35.0))
 
 
 def lab(replica: int, seed: int, plant_spacing: float = 0.5) -> Layout:
@@ -135,11 +224,11 @@ def lab(replica: int, seed: int, plant_spacing: float = 0.5) -> Layout:
     world = W.World(seed=seed * 1000 + 700 + replica)
     yaw = _yaws(np.random.default_rng([seed, 70, replica, 2]), n)
     xs = np.arange(n) * plant_spacing
-    heights = []
+    heights, plants = [], []
     for i, x in enumerate(xs):
         plant = P.grow("lab_plant", np.random.default_rng([seed, 70, i, 1]))
         heights.append(plant.height)
-        world.add_plant(plant, W.pose(x, 0.0, W.SOIL_LEVEL, yaw[i]))
+        plants.append(world.add_plant(plant, W.pose(x, 0.0, W.SOIL_LEVEL, yaw[i])))
     for g in W.pots(
         np.stack([xs, np.zeros(n)], 1), np.random.default_rng([seed, 70, 3]), colour=(0.55, 0.30, 0.18)
     ):
@@ -150,14 +239,15 @@ def lab(replica: int, seed: int, plant_spacing: float = 0.5) -> Layout:
     wall = (0.86, 0.86, 0.83)
     for p0, p1 in (((x0, -y), (x1, -y)), ((x1, -y), (x1, y)), ((x1, y), (x0, y)), ((x0, y), (x0, -y))):
         world.add_fixture(W.wall(np.array(p0), np.array(p1), 2.6, wall))
-    return Layout(
-        world,
+    span = RowSpan(
+        1,
         np.zeros(3),
         np.array([xs[-1], 0.0, 0.0]),
         0.0,
         float(np.mean(heights)) + W.SOIL_LEVEL,
-        Lighting(sun_elevation_deg=78.0, sun_azimuth_deg=20.0, sun=0.6, ambient=0.7),
+        tuple(plants),
     )
+    return Layout(world, [span], Lighting(sun_elevation_deg=78.0, sun_azimuth_deg=20.0, sun=0.6, ambient=0.7))
 
 
 def greenhouse_pots(replica: int, seed: int, plant_spacing: float = 0.5, row_gap: float = 0.5) -> Layout:
@@ -168,14 +258,14 @@ def greenhouse_pots(replica: int, seed: int, plant_spacing: float = 0.5, row_gap
     xs = np.arange(4) * plant_spacing
     yaw = _yaws(np.random.default_rng([seed, 80, replica, 2]), 8)
     kinds = np.random.default_rng([seed, 80, 4]).integers(0, 2, 8)
-    heights, centres = [], []
+    heights, centres, plants = [], [], []
     for r, y in enumerate((-row_gap / 2, row_gap / 2)):
         for i, x in enumerate(xs):
             k = 4 * r + i
             variant = P.PEPPER_COMPACT if kinds[k] == 0 else P.PEPPER_TALL
             plant = P.grow_pepper(variant, np.random.default_rng([seed, 80, k, 1]), fruit_kinds=POTS_FRUITS)
             heights.append(plant.height)
-            world.add_plant(plant, W.pose(x, y, W.SOIL_LEVEL, yaw[k]))
+            plants.append(world.add_plant(plant, W.pose(x, y, W.SOIL_LEVEL, yaw[k])))
             centres.append((x, y))
     for g in W.pots(np.array(centres), np.random.default_rng([seed, 80, 3])):
         world.add_fixture(g)
@@ -185,11 +275,12 @@ def greenhouse_pots(replica: int, seed: int, plant_spacing: float = 0.5, row_gap
         )
     for g in W.ground((-1.5, xs[-1] + 1.5), (-3.0, 3.0), (0.50, 0.50, 0.48), texture=0.08, grain=0.25):
         world.add_fixture(g)
-    return Layout(
-        world,
+    span = RowSpan(
+        1,
         np.zeros(3),
         np.array([xs[-1], 0.0, 0.0]),
         row_gap / 2,
         float(np.mean(heights)) + W.SOIL_LEVEL,
-        Lighting(sun_elevation_deg=48.0, sun_azimuth_deg=120.0),
+        tuple(plants),
     )
+    return Layout(world, [span], Lighting(sun_elevation_deg=48.0, sun_azimuth_deg=120.0))

@@ -6,8 +6,9 @@ A scene renders noise-free images and then applies the sensor models of
 function of the config (seed included) and of the frame's running index. Segmentation is not
 done here: a frame carries ``ground_truth`` and no labels, and a segmenter fills them in.
 
-World frame: z up, metres; the mapped row runs along +x on y = 0 starting at x = 0, the ground
-is z = 0. Mobile-base poses use x forward, y left, z up with the origin at the arm mount.
+World frame: z up, metres; the (first) mapped row runs along +x on y = 0 starting at x = 0,
+further rows of a greenhouse of several rows at +y, the ground is z = 0. Mobile-base poses use
+x forward, y left, z up with the origin at the arm mount.
 """
 
 from __future__ import annotations
@@ -20,17 +21,23 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.geometry import look_at, planar_pose
-from octosplat.core.interfaces import BuildContext, GroundTruthScene, NoiseModelScene, PluginConfig
+from octosplat.core.interfaces import (
+    BuildContext,
+    GroundTruthScene,
+    MultiRowScene,
+    NoiseModelScene,
+    PluginConfig,
+)
 from octosplat.core.types import CameraIntrinsics, Frame, GroundTruth, check_rigid
 from octosplat.sim import layouts
 from octosplat.sim.meshing import axis_angle
 from octosplat.sim.noise import DepthNoiseConfig, frame_rng, stereo_depth
 from octosplat.sim.render import Renderer
-from octosplat.sim.world import FruitTruth
+from octosplat.sim.world import FruitTruth, join_truths
 
 STUFF_KINDS = {"ground", "wall"}
 """Instance kinds that are amorphous background surfaces, not objects a segmenter would mask."""
@@ -131,11 +138,13 @@ class RowPrior:
     plant_height: float
 
 
-class SimScene(GroundTruthScene, NoiseModelScene):
+class SimScene(GroundTruthScene, NoiseModelScene, MultiRowScene):
     """A simulated scene: geometry built on construction (about a second), observed many times.
 
     It declares the ground-truth capability (:class:`~octosplat.core.interfaces.GroundTruthScene`):
-    fruit ground truth, held-out novel-view poses and exact reference views.
+    fruit ground truth, held-out novel-view poses and exact reference views; and the crop-row
+    capability (:class:`~octosplat.core.interfaces.MultiRowScene`): waypoints, row prior, truth
+    and novel views of each mapped row (the lab and the potted greenhouse are one row, number 1).
     """
 
     Config: ClassVar[type[SimSceneConfig]]
@@ -151,6 +160,7 @@ class SimScene(GroundTruthScene, NoiseModelScene):
         self._rest_vertices = self.mesh.vertices
         self._swayed = False
         self._truth: FruitTruth | None = None
+        self._row_truths: dict[int, FruitTruth] = {}
         self.frames_observed = 0
         self._stuff_ids: np.ndarray | None = None
         log.info(
@@ -333,33 +343,82 @@ class SimScene(GroundTruthScene, NoiseModelScene):
         self._swayed = True
 
     # -- robot and evaluation ------------------------------------------------------------------
-    def row_prior(self) -> RowPrior:
-        """The mapped row's centre line, half width and mean plant height."""
-        L = self.layout
-        return RowPrior(L.row_start.copy(), L.row_end.copy(), L.half_width, L.plant_height)
+    def row_ids(self) -> list[int]:
+        """The numbers of the mapped rows, in the order they stand along +y."""
+        return [span.row for span in self.layout.rows]
 
-    def base_waypoints(self) -> list[np.ndarray]:
-        """Six mobile-base poses [4, 4]: three along the -y side driving +x, then three along the
-        +y side driving -x (the robot turns at the row's end). Base axes: x forward, y left (towards
-        the row), z up; origin at the arm mount, ``base_height`` above the ground."""
-        L, cfg = self.layout, self.config
-        x0, x1 = float(L.row_start[0]), float(L.row_end[0])
+    def row_span(self, row: int | None = None) -> layouts.RowSpan:
+        """Where row ``row`` stands (None: the first mapped row).
+
+        Raises:
+            ValidationError: naming ``row`` when the scene has no such row.
+        """
+        if row is None:
+            return self.layout.rows[0]
+        for span in self.layout.rows:
+            if span.row == row:
+                return span
+        raise ValidationError("row", row, f"a row of the scene (rows {self.row_ids()})")
+
+    def row_scene(self, row: int) -> SimRowScene:
+        """The scene around row ``row`` (:class:`SimRowScene`).
+
+        Raises:
+            ValidationError: naming ``row`` when the scene has no such row.
+        """
+        return SimRowScene(self, self.row_span(row).row)
+
+    def row_prior(self, row: int | None = None) -> RowPrior:
+        """A mapped row's centre line, half width and mean plant height (None: the first row's)."""
+        span = self.row_span(row)
+        return RowPrior(span.start.copy(), span.end.copy(), span.half_width, span.plant_height)
+
+    def base_waypoints(self, row: int | None = None) -> list[np.ndarray]:
+        """Six mobile-base poses [4, 4] per row: three along the row's -y side driving +x, then three
+        along its +y side driving -x (the robot turns at the row's end). Base axes: x forward, y
+        left (towards the row), z up; origin at the arm mount, ``base_height`` above the ground.
+
+        Args:
+            row: the row's six (None: every mapped row's, row after row).
+        """
+        spans = self.layout.rows if row is None else [self.row_span(row)]
+        return [T for span in spans for T in self._row_waypoints(span)]
+
+    def _row_waypoints(self, span: layouts.RowSpan) -> list[np.ndarray]:
+        cfg = self.config
+        x0, x1 = float(span.start[0]), float(span.end[0])
         xs = x0 + (x1 - x0) * (np.arange(3) + 0.5) / 3.0
-        off = L.half_width + cfg.waypoint_offset
+        off = span.half_width + cfg.waypoint_offset
         poses = []
         for side, yaw, order in ((-1.0, 0.0, xs), (1.0, np.pi, xs[::-1])):
             for x in order:
-                poses.append(planar_pose(x, side * off + float(L.row_start[1]), cfg.base_height, yaw))
+                poses.append(planar_pose(x, side * off + float(span.start[1]), cfg.base_height, yaw))
         return poses
 
-    def ground_truth(self) -> FruitTruth:
+    def ground_truth(self, row: int | None = None) -> FruitTruth:
         """Fruit surface points, volumes, centroids, clusters and count of the mapped plants
-        (rest pose), computed once."""
-        if self._truth is None:
-            self._truth = self.layout.world.fruit_truth(self.config.fruit_point_spacing)
-        return self._truth
+        (rest pose), computed once.
 
-    def novel_view_poses(self, n: int, seed: int = 0) -> list[np.ndarray]:
+        Args:
+            row: the fruits of this row alone (None: of every mapped row; with several rows, the
+                rows' own truths joined in row order).
+        """
+        if len(self.layout.rows) == 1 and (row is None or self.row_span(row) is self.layout.rows[0]):
+            if self._truth is None:
+                self._truth = self.layout.world.fruit_truth(self.config.fruit_point_spacing)
+            return self._truth
+        if row is None:
+            if self._truth is None:
+                self._truth = join_truths([self.ground_truth(r) for r in self.row_ids()])
+            return self._truth
+        span = self.row_span(row)
+        if span.row not in self._row_truths:
+            self._row_truths[span.row] = self.layout.world.fruit_truth(
+                self.config.fruit_point_spacing, plants=span.plants
+            )
+        return self._row_truths[span.row]
+
+    def novel_view_poses(self, n: int, seed: int = 0, row: int | None = None) -> list[np.ndarray]:
         """``n`` held-out camera poses [4, 4] (OpenCV axes) aimed at fruit clusters from 0.3-0.5 m.
 
         Each pose looks at a random fruit cluster's centroid from the aisle side (azimuth within
@@ -367,31 +426,39 @@ class SimScene(GroundTruthScene, NoiseModelScene):
         surface. They come from their own random stream (scene seed, ``seed``) and are meant for
         evaluation only, never for mapping.
 
+        Args:
+            row: aim at this row's fruit clusters alone (None: at every mapped row's).
+
         Raises:
-            ValidationError: naming ``n`` when it is negative.
+            ValidationError: naming ``n`` when it is negative, ``row`` when there is no such row.
         """
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
             raise ValidationError("n", n, "a number of poses >= 0")
-        truth = self.ground_truth()
+        truth = self.ground_truth(row)
         if truth.count == 0 or n == 0:
             if n:
                 log.warning("%s: no fruit to aim novel views at", self.name)
             return []
         ids = np.unique(truth.clusters)
         centres = np.stack([truth.centroids[truth.clusters == c].mean(axis=0) for c in ids])
+        # the row of each cluster: its centre line's y and its half width
+        plant_span = {p: span for span in self.layout.rows for p in span.plants}
+        spans = [plant_span[int(truth.plants[truth.clusters == c][0])] for c in ids]
+        mid_ys = [float(span.start[1]) for span in spans]
+        halves = [span.half_width for span in spans]
         rng = np.random.default_rng([self.config.seed, int(seed), 77])
-        mid_y = float(self.layout.row_start[1])
         poses: list[np.ndarray] = []
         for _ in range(400 * n):
             if len(poses) == n:
                 break
-            c = centres[rng.integers(len(centres))]
+            k = rng.integers(len(centres))
+            c = centres[k]
             side = 1.0 if rng.random() < 0.5 else -1.0
             az = np.pi / 2 * side + rng.uniform(-1.22, 1.22)  # around +-y
             el = rng.uniform(np.deg2rad(-20.0), np.deg2rad(45.0))
             r = rng.uniform(0.3, 0.5)
             eye = c + r * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-            if not 0.15 <= eye[2] <= 1.8 or (eye[1] - mid_y) * side < self.layout.half_width + 0.05:
+            if not 0.15 <= eye[2] <= 1.8 or (eye[1] - mid_ys[k]) * side < halves[k] + 0.05:
                 continue
             clear = self.renderer.raycasting_scene.compute_distance(
                 np.asarray(eye[None], np.float32)
@@ -404,6 +471,52 @@ class SimScene(GroundTruthScene, NoiseModelScene):
         return poses
 
 
+class SimRowScene(GroundTruthScene, NoiseModelScene):
+    """One mapped row of a :class:`SimScene`: that row's waypoints, row prior, fruit truth and
+    novel views; observing it observes the whole scene (one world, one clock, whose state the
+    whole scene keeps).
+
+    Args:
+        scene: the simulated scene.
+        row: the number of one of its rows.
+    """
+
+    name: ClassVar[str] = "sim_row"
+
+    def __init__(self, scene: SimScene, row: int) -> None:
+        super().__init__(scene.config, scene.context)
+        self.scene = scene
+        self.row = int(row)
+
+    def observe(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """:meth:`SimScene.observe` of the whole scene."""
+        return self.scene.observe(intrinsics, T_world_cam)
+
+    def observe_exact(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> Frame:
+        """:meth:`SimScene.observe_exact` of the whole scene."""
+        return self.scene.observe_exact(intrinsics, T_world_cam)
+
+    def resimulate(self, frame: Frame) -> Frame:
+        """:meth:`SimScene.resimulate` of the whole scene."""
+        return self.scene.resimulate(frame)
+
+    def base_waypoints(self) -> list[np.ndarray]:
+        """The row's six base waypoints."""
+        return self.scene.base_waypoints(self.row)
+
+    def row_prior(self) -> RowPrior:
+        """The row's centre line, half width and mean plant height."""
+        return self.scene.row_prior(self.row)
+
+    def ground_truth(self) -> FruitTruth:
+        """The fruits of this row alone."""
+        return self.scene.ground_truth(self.row)
+
+    def novel_view_poses(self, n: int, seed: int = 0) -> list[np.ndarray]:
+        """Held-out poses aimed at this row's fruit clusters (:meth:`SimScene.novel_view_poses`)."""
+        return self.scene.novel_view_poses(n, seed, row=self.row)
+
+
 def _rgb_noise(rgb: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
     """``rgb`` [H, W, 3] uint8 with additive Gaussian noise of ``std`` (0-1 scale), clipped."""
     noise = rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(255.0 * std)
@@ -414,8 +527,9 @@ def _rgb_noise(rgb: np.ndarray, std: float, rng: np.random.Generator) -> np.ndar
 
 
 class GreenhouseScene(SimScene):
-    """One of the paper's 30 simulated greenhouse rows: rows 1-2 and 3-4 are two bell-pepper
-    variants, rows 5-6 tomatoes in tight clusters; replicas turn every plant at random."""
+    """One of the paper's 30 simulated greenhouse rows, or several rows side by side (``rows``):
+    rows 1-2 and 3-4 are two bell-pepper variants, rows 5-6 tomatoes in tight clusters; replicas
+    turn every plant at random."""
 
     name: ClassVar[str] = "greenhouse"
 
@@ -424,6 +538,11 @@ class GreenhouseScene(SimScene):
 
         type: Literal["greenhouse"] = "greenhouse"
         row: int = Field(1, ge=1, le=layouts.NUM_ROWS, description="Crop row 1-6 (rows 5-6 are tomatoes).")
+        rows: list[int] | None = Field(
+            None,
+            description="Crop rows placed side by side, row_spacing apart along +y, the first on y = 0 "
+            "(null: the single row `row`; when set, `row` is not used).",
+        )
         replica: int = Field(
             1, ge=1, le=layouts.NUM_REPLICAS, description="Replica 1-5 (plant orientations)."
         )
@@ -438,8 +557,17 @@ class GreenhouseScene(SimScene):
         )
         neighbour_rows: bool = Field(True, description="Place the neighbouring rows (background).")
 
+        @field_validator("rows")
+        @classmethod
+        def _known_rows(cls, rows: list[int] | None) -> list[int] | None:
+            return None if rows is None else layouts.check_greenhouse_rows(rows)
+
     def _layout(self) -> layouts.Layout:
         c = self.config
+        if c.rows is not None:
+            return layouts.greenhouse_rows(
+                c.rows, c.replica, c.seed, c.plant_spacing, c.row_spacing, c.neighbour_rows
+            )
         return layouts.greenhouse_row(
             c.row, c.replica, c.seed, c.plant_spacing, c.row_spacing, c.neighbour_rows
         )

@@ -1,13 +1,15 @@
 """Scene assembly: plants, pots, ground and surroundings placed in the world, each object with a
 semantic class and an instance id, and the fruit ground truth (surface points, volumes, centroids).
 
-World frame (every simulated scene): z up, metres; the mapped row runs along +x on the line
-y = 0, its first plant's stem at x = 0; y points to the left of a robot driving along +x; the
-ground is the plane z = 0. This module builds geometry only; it neither renders nor adds noise.
+World frame (every simulated scene): z up, metres; the (first) mapped row runs along +x on the
+line y = 0, its first plant's stem at x = 0, further rows at +y; y points to the left of a robot
+driving along +x; the ground is the plane z = 0. This module builds geometry only; it neither
+renders nor adds noise.
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -214,7 +216,12 @@ class World:
             vertex_height=np.concatenate(v_height).astype(np.float32),
         )
 
-    def fruit_truth(self, point_spacing: float = 0.002, cluster_link: float = 0.01) -> FruitTruth:
+    def fruit_truth(
+        self,
+        point_spacing: float = 0.002,
+        cluster_link: float = 0.01,
+        plants: Collection[int] | None = None,
+    ) -> FruitTruth:
         """Ground truth of the fruits of the mapped plants.
 
         Args:
@@ -222,20 +229,23 @@ class World:
                 ``ceil(area / point_spacing**2)`` area-weighted samples.
             cluster_link: fruits whose surfaces come closer than this (metres, by bounding
                 spheres of the meshes) join one cluster, on top of the trusses they grew on.
+            plants: only the fruits of these plants (indices into ``plant_poses``; one crop row's,
+                say); None: of every mapped plant. Instance ids stay those of the whole world.
         """
         rng = np.random.default_rng([self.seed, 11])
-        ids, vols, cents, areas, clusters, plants, labels, pts, owner = [], [], [], [], [], [], [], [], []
+        ids, vols, cents, areas, clusters, bearers, labels, pts, owner = [], [], [], [], [], [], [], [], []
         next_id, truss = 0, []
+        wanted = None if plants is None else {int(p) for p in plants}
         for e in self.entries:
             g = e.group
-            if g.kind == "fruit" and e.mapped:
+            if g.kind == "fruit" and e.mapped and (wanted is None or e.plant in wanted):
                 for i, m in enumerate(g.object_meshes()):
                     ids.append(next_id + i)
                     vols.append(M.closed_volume(m))
                     cents.append(M.closed_centroid(m))
                     area = float(M.triangle_areas(m).sum())
                     areas.append(area)
-                    plants.append(e.plant)
+                    bearers.append(e.plant)
                     truss.append((e.plant, int(g.cluster[i]) if g.cluster is not None else i))
                     labels.append(g.label[i] if g.label else "fruit")
                     k = int(np.ceil(area / point_spacing**2))
@@ -263,11 +273,32 @@ class World:
             centroids=cents_a,
             areas=np.asarray(areas),
             clusters=clusters,
-            plants=np.asarray(plants, np.int64),
+            plants=np.asarray(bearers, np.int64),
             labels=labels,
             points=np.concatenate(pts),
             point_fruit=np.concatenate(owner).astype(np.int64),
         )
+
+
+def join_truths(parts: Sequence[FruitTruth]) -> FruitTruth:
+    """One :class:`FruitTruth` of the fruits of ``parts`` (each crop row's, say), in order: fruit
+    arrays and points concatenated, point owners and cluster ids offset so that they stay
+    distinct."""
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.cumsum([0] + [t.count for t in parts])
+    cluster_offsets = np.cumsum([0] + [int(t.clusters.max()) + 1 if t.count else 0 for t in parts])
+    return FruitTruth(
+        instance_ids=np.concatenate([t.instance_ids for t in parts]).astype(np.int64),
+        volumes=np.concatenate([t.volumes for t in parts]),
+        centroids=np.concatenate([t.centroids for t in parts]).reshape(-1, 3),
+        areas=np.concatenate([t.areas for t in parts]),
+        clusters=np.concatenate([t.clusters + c for t, c in zip(parts, cluster_offsets)]).astype(np.int64),
+        plants=np.concatenate([t.plants for t in parts]).astype(np.int64),
+        labels=[label for t in parts for label in t.labels],
+        points=np.concatenate([t.points for t in parts]).reshape(-1, 3),
+        point_fruit=np.concatenate([t.point_fruit + o for t, o in zip(parts, offsets)]).astype(np.int64),
+    )
 
 
 def _cluster_fruits(points: list[np.ndarray], truss: list[tuple[int, int]], link: float) -> np.ndarray:
