@@ -115,6 +115,7 @@ KERNEL_MODULES = (
     "octosplat.splat.rasterizer.cpu",
     "octosplat.splat.losses",
     "octosplat.occupancy.kernels",
+    "octosplat.occupancy.octree_access",
     "octosplat.sim.render",
     "octosplat_surfel2d.rasterizer.cpu",
 )

@@ -3,8 +3,10 @@
 The reference and baseline for :mod:`octosplat.occupancy.semantic_voxels`. Occupancy comes from
 OctoMap's own ``insertPointCloud`` (discretised rays, hit/miss model, clamping); pyoctomap has no
 multi-class tree, so class log-odds of hit voxels live in sorted numpy arrays keyed by voxel key
-and are updated with the same psi/phi rule. Ray walks are our own (pyoctomap binds no
-computeRayKeys); they are slow Python and meant for tests and comparisons, not for planning.
+and are updated with the same psi/phi rule. Read-outs (states, class
+distributions, leaves, ray casts) go through :mod:`octosplat.occupancy.octree_access`: compiled
+kernels that read OctoMap's nodes in place (pyoctomap binds neither computeRayKeys nor a batched
+search), or their pyoctomap-API twins (``kernel: reference``, slow, for tests and comparisons).
 """
 
 from __future__ import annotations
@@ -32,18 +34,82 @@ from octosplat.core.types import NUM_CLASSES, Frame
 from octosplat.occupancy.collision import check_points, segments_touch, spheres_touch
 from octosplat.occupancy.frontiers import cluster_centroids, frontier_mask
 from octosplat.occupancy.inputs import check_rays, check_semantics
-from octosplat.occupancy.reference import ray_walk
+from octosplat.occupancy.octree_access import (
+    TREE_HALF_KEYS,
+    class_distribution,
+    get_octree_access,
+    occupancy_probability,
+    pack_keys,
+    states_of,
+)
 from octosplat.occupancy.semantic_voxels import SemanticVoxelConfig
-from octosplat.occupancy.sensor_model import categorical, logit
+from octosplat.occupancy.sensor_model import logit
 
 log = logging.getLogger(__name__)
 
-TREE_HALF_KEYS = 32768
-"""OctoMap's key offset: coordinates within +-32768 voxels are representable."""
+FAR_KEY = 1 << 19
+"""Key given to non-finite points: outside OctoMap's range, inside the semantic layer's packing."""
 
 
 def _sigmoid(x: float) -> float:
     return float(1.0 / (1.0 + np.exp(-x)))
+
+
+def discrete_end_points(points: np.ndarray, resolution: float) -> np.ndarray:
+    """Centres [M, 3] of the voxels OctoMap puts points [N, 3] in (float32 coordinates, as
+    pyoctomap hands them over), each voxel once, in key order; OctoMap's computeDiscreteUpdate."""
+    p = np.asarray(points, dtype=np.float32).astype(np.float64)
+    keys = np.floor(p * (1.0 / resolution)).astype(np.int64)
+    ok = np.all((keys >= -TREE_HALF_KEYS) & (keys < TREE_HALF_KEYS), axis=1)
+    packed = np.unique(pack_keys(keys[ok]))
+    mask = (1 << 21) - 1
+    k = np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], axis=1) - (1 << 20)
+    return np.ascontiguousarray((k + 0.5) * resolution)
+
+
+def merge_semantic_hits(
+    keys: np.ndarray,
+    h: np.ndarray,
+    hit_keys: np.ndarray,
+    inc: np.ndarray,
+    init: float,
+    l_min: float,
+    l_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Add increments ``inc`` [U, C] to the class log-odds of sorted packed ``hit_keys`` [U] in the
+    semantic layer (sorted packed ``keys`` [S], ``h`` [S, C] float32), new voxels starting at
+    ``init``; clamped to [l_min, l_max]. Returns the new (keys, h); new rows are inserted in place
+    (O(S + U log S)), the twin of :func:`merge_semantic_hits_reference`."""
+    pos = np.searchsorted(keys, hit_keys)
+    found = pos < len(keys)
+    found[found] = keys[pos[found]] == hit_keys[found]
+    new = hit_keys[~found]
+    if len(new):
+        at = np.searchsorted(keys, new)
+        keys = np.insert(keys, at, new)
+        h = np.insert(h, at, np.float32(init), axis=0)
+    rows = np.searchsorted(keys, hit_keys)
+    h = h if len(new) else h.copy()
+    h[rows] = np.clip(h[rows] + inc, l_min, l_max)
+    return keys, h
+
+
+def merge_semantic_hits_reference(
+    keys: np.ndarray,
+    h: np.ndarray,
+    hit_keys: np.ndarray,
+    inc: np.ndarray,
+    init: float,
+    l_min: float,
+    l_max: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`merge_semantic_hits` by re-sorting the union of old and hit keys."""
+    merged = np.union1d(keys, hit_keys)
+    out = np.full((len(merged), h.shape[1]), init, dtype=np.float32)
+    out[np.searchsorted(merged, keys)] = h
+    rows = np.searchsorted(merged, hit_keys)
+    out[rows] = np.clip(out[rows] + inc, l_min, l_max)
+    return merged, out
 
 
 class OctoMapConfig(PluginConfig):
@@ -74,6 +140,11 @@ class OctoMapConfig(PluginConfig):
     class_clamp_max: float = Field(0.9999, gt=0.5, lt=1, description="Semantic layer: upper clamp per class.")
     frontier_cluster_size: float = Field(0.2, gt=0, description="Cell edge (m) grouping frontier voxels.")
     frontier_min_voxels: int = Field(3, ge=1, description="Frontier clusters with fewer voxels are dropped.")
+    kernel: Literal["native", "reference"] = Field(
+        "native",
+        description="native: compiled read-outs of OctoMap's nodes; reference: pyoctomap's Python API.",
+    )
+    num_threads: int = Field(0, ge=0, description="OpenMP threads of the compiled read-outs (0: all cores).")
 
     @classmethod
     def matched_to(cls, semantic: SemanticVoxelConfig, num_classes: int = NUM_CLASSES) -> OctoMapConfig:
@@ -124,6 +195,10 @@ class OctoMapOccupancy(OccupancyMap):
         self._sem_keys = np.zeros(0, dtype=np.int64)
         self._sem_h = np.zeros((0, self.num_classes), dtype=np.float32)
         self._l_min, self._l_max = logit(self.config.class_clamp_min), logit(self.config.class_clamp_max)
+        self.access = get_octree_access(self.config.kernel, self.config.num_threads)
+        self._occupied_log = float(self.tree.getOccupancyThresLog())
+        self._version = 0  # bumped whenever the tree changes; keys the leaf cache
+        self._leaf_cache: tuple[int, np.ndarray, np.ndarray] | None = None
 
     def _new_tree(self) -> Any:
         cfg = self.config
@@ -172,115 +247,95 @@ class OctoMapOccupancy(OccupancyMap):
         with self._lock:
             sel = np.ascontiguousarray(pts[inside])
             if len(sel):
-                self.tree.insertPointCloud(
-                    sel, o, max_range=float(self.config.max_range), discretize=self.config.discretize
-                )
+                self._insert(sel, o)
             if labels is not None:
                 hit = inside & (dist <= self.config.max_range)
                 w = None if confidence is None else confidence[hit]
                 self._update_semantics(self._keys(pts[hit]), labels[hit], w)
+            self._version += 1
         stats.seconds = time.perf_counter() - t0
         return stats
+
+    def _insert(self, points: np.ndarray, origin: np.ndarray) -> None:
+        """OctoMap's insertPointCloud of representable points [N, 3] from ``origin`` [3].
+
+        With ``discretize``, the native path reduces the end points to their voxel centres in numpy
+        and hands those to OctoMap undiscretised: OctoMap's computeDiscreteUpdate does exactly this
+        reduction before computeUpdate, and pyoctomap's own (a Python loop) is skipped. The
+        reference lets pyoctomap and OctoMap discretise.
+        """
+        cfg = self.config
+        discretize = cfg.discretize
+        if discretize and self.access.name == "native":
+            points, discretize = discrete_end_points(points, self.resolution), False
+        self.tree.insertPointCloud(points, origin, max_range=float(cfg.max_range), discretize=discretize)
 
     def _keys(self, points: np.ndarray) -> np.ndarray:
         return np.floor(points / self.resolution).astype(np.int64)
 
-    @staticmethod
-    def _pack(keys: np.ndarray) -> np.ndarray:
-        k = keys + (1 << 20)
-        return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
-
     def _update_semantics(self, keys: np.ndarray, labels: np.ndarray, weights: np.ndarray | None) -> None:
+        """Each hit voxel's majority label gets psi, its other classes phi (clamped)."""
         if len(keys) == 0:
             return
-        packed = self._pack(keys)
-        uniq, inv = np.unique(packed, return_inverse=True)
+        uniq, inv = np.unique(pack_keys(keys), return_inverse=True)
         votes = np.zeros((len(uniq), self.num_classes))
         np.add.at(votes, (inv.reshape(-1), labels), 1.0 if weights is None else weights)
-        cls = np.argmax(votes, axis=1)
-        merged = np.union1d(self._sem_keys, uniq)
-        h = np.full((len(merged), self.num_classes), -np.log(self.num_classes), dtype=np.float32)
-        h[np.searchsorted(merged, self._sem_keys)] = self._sem_h
-        rows = np.searchsorted(merged, uniq)
         inc = np.full((len(uniq), self.num_classes), self.config.phi, dtype=np.float32)
-        inc[np.arange(len(uniq)), cls] = self.config.psi
-        h[rows] = np.clip(h[rows] + inc, self._l_min, self._l_max)
-        self._sem_keys, self._sem_h = merged, h
+        inc[np.arange(len(uniq)), np.argmax(votes, axis=1)] = self.config.psi
+        merge = merge_semantic_hits if self.access.name == "native" else merge_semantic_hits_reference
+        self._sem_keys, self._sem_h = merge(
+            self._sem_keys, self._sem_h, uniq, inc, float(-np.log(self.num_classes)), self._l_min, self._l_max
+        )
 
     # ------------------------------------------------------------------------------ read-outs
-    def _representable(self, points: np.ndarray) -> np.ndarray:
-        limit = (TREE_HALF_KEYS - 1) * self.resolution
-        return np.isfinite(points).all(axis=1) & (np.abs(points) < limit).all(axis=1)
+    def point_keys(self, points: np.ndarray) -> np.ndarray:
+        """[N, 3] int64 keys ``floor(p / resolution)`` of points [N, 3] (non-finite: far outside)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3) / self.resolution
+        p = np.where(np.isfinite(p), p, FAR_KEY)
+        return np.floor(np.clip(p, -FAR_KEY, FAR_KEY)).astype(np.int64)
+
+    def logodds_of_keys(self, keys: np.ndarray) -> np.ndarray:
+        """[N] float32 OctoMap log-odds of voxel keys [N, 3], NaN where the tree holds no node."""
+        with self._lock:
+            return self.access.logodds(self.tree, np.asarray(keys, dtype=np.int64).reshape(-1, 3))
 
     def state(self, points: np.ndarray) -> np.ndarray:
-        """[N] int8 UNKNOWN / FREE / OCCUPIED from OctoMap's getLabels (unrepresentable: UNKNOWN)."""
-        pts = check_points(points, "points")
-        out = np.full(len(pts), UNKNOWN, dtype=np.int8)
-        ok = self._representable(pts)
-        if ok.any():
-            with self._lock:
-                out[ok] = self.tree.getLabels(np.ascontiguousarray(pts[ok])).astype(np.int8)
-        return out
+        """[N] int8 UNKNOWN / FREE / OCCUPIED as OctoMap's isNodeOccupied (unrepresentable: UNKNOWN)."""
+        return self.state_of_keys(self.point_keys(check_points(points, "points")))
 
     def state_of_keys(self, keys: np.ndarray) -> np.ndarray:
         """[N] int8 state of voxel keys [N, 3] (keys as ``floor(p / resolution)``)."""
-        return self.state((np.asarray(keys, dtype=np.float64).reshape(-1, 3) + 0.5) * self.resolution)
+        return states_of(self.logodds_of_keys(keys), self._occupied_log)
 
     def occupancy_probability(self, points: np.ndarray) -> np.ndarray:
         """[N] float64 OctoMap occupancy probability (0.5 where unknown)."""
-        pts = check_points(points, "points")
-        out = np.full(len(pts), 0.5)
-        ok = np.flatnonzero(self._representable(pts))
-        with self._lock:
-            for i in ok:
-                node = self.tree.search(pts[i])
-                if node is not None:
-                    out[i] = node.getOccupancy()
-        return out
+        keys = self.point_keys(check_points(points, "points"))
+        return occupancy_probability(self.logodds_of_keys(keys))
 
     def class_probs(self, points: np.ndarray) -> np.ndarray:
         """[N, 1 + C]: ``[1 - p_occ, p_occ * softmax(h)]``, h the semantic layer (uniform if never hit)."""
-        pts = check_points(points, "points")
-        p = self.occupancy_probability(pts)
-        q = np.full((len(pts), self.num_classes), 1.0 / self.num_classes)
-        if len(self._sem_keys) and len(pts):
-            packed = self._pack(self._keys(np.where(np.isfinite(pts), pts, 0.0)))
-            pos = np.clip(np.searchsorted(self._sem_keys, packed), 0, len(self._sem_keys) - 1)
-            found = self._sem_keys[pos] == packed
-            q[found] = categorical(self._sem_h[pos[found]])[:, 1:]
-            q[found] /= q[found].sum(axis=1, keepdims=True)
-        return np.concatenate([(1.0 - p)[:, None], p[:, None] * q], axis=1)
+        keys = self.point_keys(check_points(points, "points"))
+        with self._lock:
+            values = self.access.logodds(self.tree, keys)
+            return class_distribution(keys, values, self._sem_keys, self._sem_h)
 
     def leaves(self) -> tuple[np.ndarray, np.ndarray]:
-        """All known voxels, pruned leaves expanded: centres [N, 3] and log-odds [N].
+        """All known voxels, pruned leaves expanded: centres [N, 3] and log-odds [N] float64.
 
-        pyoctomap's own ``extractPointCloud`` shifts unpruned leaves by half a voxel (1.2.2), so
-        the leaves are walked here and each value is read with ``search``.
+        Computed once per map version (the planner asks several times between two frames);
+        callers get copies.
         """
-        centres, values = [], []
         with self._lock:
-            for leaf in self.tree.begin_leafs():
-                c = np.asarray(leaf.getCoordinate(), dtype=np.float64)
-                node = self.tree.search(c)
-                if node is None:
-                    continue
-                n = max(1, int(round(leaf.getSize() / self.resolution)))
-                if n == 1:
-                    centres.append(c[None])
-                else:
-                    ax = (np.arange(n) - (n - 1) / 2.0) * self.resolution
-                    centres.append(
-                        np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), axis=-1).reshape(-1, 3) + c
-                    )
-                values.append(np.full(len(centres[-1]), node.getLogOdds()))
-        if not centres:
-            return np.zeros((0, 3)), np.zeros(0)
-        keys = self._keys(np.concatenate(centres))
-        return (keys + 0.5) * self.resolution, np.concatenate(values)
+            cache = self._leaf_cache
+            if cache is None or cache[0] != self._version:
+                keys, values = self.access.leaves(self.tree, self.resolution)
+                cache = (self._version, (keys + 0.5) * self.resolution, values.astype(np.float64))
+                self._leaf_cache = cache
+        return cache[1].copy(), cache[2].copy()
 
     def _centres(self) -> tuple[np.ndarray, np.ndarray]:
         centres, values = self.leaves()
-        occupied = values >= logit(self.config.occupancy_threshold)
+        occupied = states_of(values, self._occupied_log) == OCCUPIED
         return centres[occupied], centres[~occupied]
 
     def occupied_points(self, label: int | None = None) -> np.ndarray:
@@ -288,7 +343,7 @@ class OctoMapOccupancy(OccupancyMap):
         occ, _ = self._centres()
         if label is None or len(occ) == 0:
             return occ
-        packed = self._pack(self._keys(occ))
+        packed = pack_keys(self._keys(occ))
         pos = np.clip(np.searchsorted(self._sem_keys, packed), 0, max(len(self._sem_keys) - 1, 0))
         found = (self._sem_keys[pos] == packed) if len(self._sem_keys) else np.zeros(len(occ), bool)
         keep = np.zeros(len(occ), dtype=bool)
@@ -314,23 +369,31 @@ class OctoMapOccupancy(OccupancyMap):
         return cluster_centroids(self.frontier_voxels(), cfg.frontier_cluster_size, cfg.frontier_min_voxels)
 
     def cast(self, origins: np.ndarray, directions: np.ndarray, max_range: float | np.ndarray) -> RayRuns:
-        """Voxels along each ray up to the first occupied one or ``max_range`` (Python ray walk)."""
+        """Voxels along each ray up to its first occupied voxel (included) or ``max_range`` m.
+
+        Args:
+            origins: [R, 3] ray origins, metres (world).
+            directions: [R, 3] directions (normalised here; zero or non-finite is an error).
+            max_range: a range in metres, or one per ray [R].
+
+        Returns:
+            :class:`RayRuns`, voxels ordered from the origin outwards; unknown voxels have
+            ``p_occ`` 0.5 and classes from the semantic layer (uniform where never hit).
+        """
         o, d, t = check_rays(origins, directions, max_range)
         inv = 1.0 / self.resolution
-        offsets, keys = [0], []
-        for r in range(len(o)):
-            walk = list(ray_walk(o[r] * inv, d[r], float(t[r] * inv)))
-            states = self.state_of_keys(np.array(walk, dtype=np.int64))
-            stop = np.flatnonzero(states == OCCUPIED)
-            n = int(stop[0]) + 1 if len(stop) else len(walk)
-            keys.extend(walk[:n])
-            offsets.append(len(keys))
-        k = np.array(keys, dtype=np.int64).reshape(-1, 3)
-        centres = (k + 0.5) * self.resolution
-        probs = self.class_probs(centres)
-        return RayRuns(
-            np.array(offsets, dtype=np.int64), centres, self.state(centres), 1.0 - probs[:, 0], probs
-        )
+        with self._lock:
+            offsets, centres, state, p_occ, probs = self.access.cast(
+                self.tree,
+                o * inv,
+                d,
+                t * inv,
+                self._occupied_log,
+                self._sem_keys,
+                self._sem_h,
+                self.resolution,
+            )
+        return RayRuns(offsets, centres, state, p_occ, probs)
 
     def collides(self, points: np.ndarray, radius: float = 0.0) -> np.ndarray:
         """[N] bool: a sphere of ``radius`` m at each point overlaps occupied or unknown space."""
@@ -367,5 +430,6 @@ class OctoMapOccupancy(OccupancyMap):
         tree.updateInnerOccupancy()
         with self._lock:
             self.tree = tree
+            self._version += 1
             self._sem_keys = np.asarray(state["semantic_keys"], dtype=np.int64).copy()
             self._sem_h = np.asarray(state["semantic_logodds"], dtype=np.float32).copy()
