@@ -56,6 +56,7 @@ from octosplat.splat.contract import (
     extra_parameter_list,
     probability_distance,
 )
+from octosplat.splat.finite import all_finite
 from octosplat.splat.keyframes import Camera, Keyframe, iteration_order, mapping_window
 from octosplat.splat.objective import total_loss
 from octosplat.splat.store import FieldSpec, GaussianStore
@@ -549,7 +550,7 @@ class GaussianBackbone(SplatBackbone):
         if not self.store.gradients_finite():
             return False
         grads = [p.grad for params, _ in self._extra_groups().values() for p in params if p.grad is not None]
-        return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+        return all_finite(*grads)
 
     def _extra_groups(self) -> dict[str, tuple[list[Tensor], float]]:
         """The validated :meth:`extra_parameters` (collected once) and their optimiser."""

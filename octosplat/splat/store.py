@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.splat.finite import all_finite
 
 log = logging.getLogger(__name__)
 
@@ -211,15 +212,11 @@ class GaussianStore:
     def gradients_finite(self) -> bool:
         """Whether every existing gradient is finite (no NaN, no inf)."""
         grads = [p.grad for p in (self._tensors[n] for n in self.parameter_names) if p.grad is not None]
-        return not grads or bool(torch.stack([torch.isfinite(g).all() for g in grads]).all())
+        return all_finite(*grads)
 
     def nonfinite_fields(self) -> list[str]:
         """Names of floating fields that hold NaN or inf values."""
-        return [
-            n
-            for n, t in self._tensors.items()
-            if t.is_floating_point() and t.numel() and not bool(torch.isfinite(t).all())
-        ]
+        return [n for n, t in self._tensors.items() if t.is_floating_point() and not all_finite(t)]
 
     def _swap(self, name: str, new_value: Tensor, transform_state) -> None:
         """Replace field ``name`` by ``new_value``, mapping its Adam state with ``transform_state``."""
@@ -270,7 +267,7 @@ class GaussianStore:
                 raise ValidationError(
                     f"rows.{name}", f"shape {tuple(value.shape)}", f"[{m}, {list(spec.shape)}]"
                 )
-            if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            if not all_finite(value):
                 raise ValidationError(f"rows.{name}", "non-finite values", "finite values")
             converted[name] = value
         start = len(self)

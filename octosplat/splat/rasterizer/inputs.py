@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.splat.finite import all_finite
 from octosplat.splat.rasterizer.camera_inputs import check_tensor, validate_camera
 
 BACKENDS: tuple[str, ...] = ("auto", "cpu", "reference", "gsplat")
@@ -204,10 +205,14 @@ def screen_non_finite(inp: Rows, geometry: bool) -> Rows:
     quaternion): their opacity becomes 0 and the bad values finite stand-ins (means 0, scales 1,
     the identity quaternion, features 0), so no NaN reaches an image or a gradient. Costs one
     reduction per tensor when everything is finite. Updates ``inp`` in place and returns it."""
-    bad = None
-    if not bool(torch.isfinite(inp.features).all()):
-        bad = ~torch.isfinite(inp.features).all(dim=-1)
-    if geometry:
+    features_ok = all_finite(inp.features)
+    if features_ok and not geometry:
+        return inp
+    bad = None if features_ok else ~torch.isfinite(inp.features).all(dim=-1)
+    if geometry and not (
+        all_finite(inp.means, inp.scales, inp.opacities, inp.quats)
+        and (inp.quats is None or bool((inp.quats.detach().square().sum(-1) > 1e-24).all()))
+    ):
         rows = torch.isfinite(inp.means).all(-1) & torch.isfinite(inp.scales).all(-1)
         rows &= torch.isfinite(inp.opacities)
         if inp.quats is not None:
