@@ -12,8 +12,10 @@ search), or their pyoctomap-API twins (``kernel: reference``, slow, for tests an
 from __future__ import annotations
 
 import logging
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -198,11 +200,15 @@ class OctoMapOccupancy(OccupancyMap):
         self.access = get_octree_access(self.config.kernel, self.config.num_threads)
         self._occupied_log = float(self.tree.getOccupancyThresLog())
         self._version = 0  # bumped whenever the tree changes; keys the leaf cache
+        self._undo: tuple[bytes, np.ndarray, np.ndarray] | None = None
         self._leaf_cache: tuple[int, np.ndarray, np.ndarray] | None = None
 
     def _new_tree(self) -> Any:
+        return self._configure(self._pyoctomap.OcTree(self.resolution))
+
+    def _configure(self, tree: Any) -> Any:
+        """``tree`` with this config's sensor model (OctoMap's files do not store it)."""
         cfg = self.config
-        tree = self._pyoctomap.OcTree(self.resolution)
         tree.setProbHit(cfg.prob_hit)
         tree.setProbMiss(cfg.prob_miss)
         tree.setClampingThresMin(cfg.clamp_min)
@@ -406,6 +412,46 @@ class OctoMapOccupancy(OccupancyMap):
                 self.state_of_keys, np.asarray(start)[None], np.asarray(end)[None], radius, self.resolution
             )[0]
         )
+
+    # ------------------------------------------------------------------------------ undoable updates
+    def begin_update(self) -> None:
+        """Start an undoable update: OctoMap's own serialisation of the tree (every node's log-odds,
+        written in C++) and the semantic layer's arrays, which updates replace instead of editing."""
+        with self._lock:
+            self._undo = (self.tree.write(), self._sem_keys, self._sem_h)
+
+    def commit_update(self) -> None:
+        """Keep the update; drop the saved tree."""
+        with self._lock:
+            self._undo = None
+
+    def rollback_update(self) -> None:
+        """Put the map back as :meth:`begin_update` found it (the tree read back from its copy).
+
+        Raises:
+            RuntimeError: when no update was begun.
+        """
+        with self._lock:
+            if self._undo is None:
+                raise RuntimeError("OctoMapOccupancy.rollback_update without begin_update")
+            data, self._sem_keys, self._sem_h = self._undo
+            self._undo = None
+            with tempfile.TemporaryDirectory(prefix="octosplat_octree_") as tmp:
+                path = Path(tmp) / "tree.ot"  # pyoctomap 1.2.2 reads .ot data from files only
+                path.write_bytes(data)
+                tree = self.tree.read(str(path))
+            if tree is None:
+                raise RuntimeError(
+                    f"OctoMap could not read back the tree saved by begin_update ({len(data)} bytes)"
+                )
+            self.tree = self._configure(tree)
+            self._version += 1
+
+    def nonfinite_fields(self) -> list[str]:
+        """``["semantic_logodds"]`` when a class log-odds is NaN or inf, else ``[]`` (OctoMap clamps
+        the tree's own values)."""
+        with self._lock:
+            return [] if bool(np.isfinite(self._sem_h).all()) else ["semantic_logodds"]
 
     # ------------------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

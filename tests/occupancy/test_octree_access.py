@@ -184,3 +184,32 @@ def test_backend_choice_is_validated():
     assert isinstance(get_octree_access("reference"), ReferenceOctree)
     with pytest.raises(ValidationError, match="kernel"):
         OctoMapConfig.model_validate({"kernel": "fast"})
+
+
+def test_rollback_puts_the_tree_and_the_semantic_layer_back(frames):
+    cfg = OctoMapConfig(resolution=0.04, prob_hit=0.65, clamp_min=0.2)
+    m, twin = OctoMapOccupancy(cfg), OctoMapOccupancy(cfg)
+    for f in frames[:2]:
+        m.integrate(f)
+        twin.integrate(f)
+    before = m.state_dict()
+    m.begin_update()
+    m.integrate(frames[2])
+    assert len(m.leaves()[0]) > len(before["centres"])
+    m.rollback_update()
+    after = m.state_dict()
+    for key in ("centres", "logodds", "semantic_keys", "semantic_logodds"):
+        np.testing.assert_array_equal(after[key], before[key])
+    assert m.tree.getProbHit() == pytest.approx(0.65) and m.tree.getClampingThresMin() == pytest.approx(0.2)
+    m.begin_update()
+    m.integrate(frames[3])
+    m.commit_update()
+    twin.integrate(frames[3])
+    probe = np.concatenate([twin.leaves()[0], m.leaves()[0]])
+    np.testing.assert_array_equal(m.state(probe), twin.state(probe))
+    np.testing.assert_array_equal(m.class_probs(probe), twin.class_probs(probe))
+    with pytest.raises(RuntimeError, match="without begin_update"):
+        m.rollback_update()
+    assert m.nonfinite_fields() == []
+    m._sem_h[0, 1] = np.nan
+    assert m.nonfinite_fields() == ["semantic_logodds"]

@@ -165,6 +165,7 @@ def test_both_maps_failing_count_the_frame_once(frames) -> None:
 
 def test_the_default_undo_restores_a_map_through_its_state_dict(frames) -> None:
     pytest.importorskip("pyoctomap")
+    from octosplat.core.interfaces import Component
     from octosplat.occupancy.octomap_map import OctoMapConfig, OctoMapOccupancy
 
     def leaves_in_key_order(state: dict) -> dict:  # a rebuilt tree lists its leaves in another order
@@ -174,13 +175,13 @@ def test_the_default_undo_restores_a_map_through_its_state_dict(frames) -> None:
     occ = OctoMapOccupancy(OctoMapConfig(resolution=0.05))
     occ.integrate(frames[0])
     before = occ.state_dict()
-    occ.begin_update()
+    Component.begin_update(occ)  # the default (the octomap map has an undo of its own)
     occ.integrate(frames[1])
     assert len(occ.state_dict()["centres"]) != len(before["centres"])
-    occ.rollback_update()
+    Component.rollback_update(occ)
     assert_same_state(leaves_in_key_order(before), leaves_in_key_order(occ.state_dict()))
     with pytest.raises(RuntimeError, match="without begin_update"):
-        occ.rollback_update()
+        Component.rollback_update(occ)
 
 
 # ----------------------------------------------------------------------------- replay
