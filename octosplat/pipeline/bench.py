@@ -6,8 +6,10 @@ Two protocols:
   pruning) runs actively in each of the four noise conditions and records its observations under
   combined noise; every backbone variant is then mapped offline on that recording (vanilla,
   robust mapping only, background pruning only, both), and the semantic-occupancy baselines
-  (0.01 m, 0.015 m) run their own active loops, as does the hybrid loop with the greedy
-  next-best-view planner (paired with the graph planner on F1 and viewpoints-to-coverage).
+  (0.01 m, 0.015 m on semantic_voxels; under combined noise also 0.01 m on OctoMap itself, the
+  paper's baseline, ``octomap_plugin_0.01m``) run their own active loops, as does the hybrid loop
+  with the greedy next-best-view planner (paired with the graph planner on F1 and
+  viewpoints-to-coverage).
 * ``fixed``: per scene, one trajectory is recorded once by the hybrid loop under combined noise,
   with the simulator's ground truth (true labels and instances, noise-free depth and colour, the
   stuff mask, frame indices). Every noise condition and mixin set, and the 0.01 m occupancy
@@ -153,6 +155,15 @@ def experiments(scenes: list[tuple[int, int]], backbones: list[str]) -> list[Exp
                 COMBINED,
                 sc,
                 config="bench_octomap_0.015.yaml",
+                overrides=scene_set + CONDITIONS[COMBINED],
+            )
+        )
+        out.append(
+            Experiment(
+                "octomap_plugin_0.01m",
+                COMBINED,
+                sc,
+                config="bench_octomap_plugin_0.01.yaml",
                 overrides=scene_set + CONDITIONS[COMBINED],
             )
         )
