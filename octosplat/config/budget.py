@@ -16,6 +16,9 @@ What is counted (constants below, per part):
       (at most one voxel per pixel per voxel step along the ray), summed over the viewpoints and
       capped by the map's box (``bounds_min``/``bounds_max`` or ``max_extent`` per axis).
 
+A mission over rows (``mission.rows``) holds one row's keyframes and Gaussians at a time (each
+row's viewpoints) and the voxels of all its rows.
+
 This module reads the validated config only; it never builds a component.
 """
 
@@ -146,7 +149,8 @@ def estimate_memory(config: Any) -> MemoryEstimate:
                 f"about {gaussians:.3g} Gaussians over {views:.0f} viewpoints",
             )
         )
-    parts.append(_voxel_part(config.occupancy, k, pixels, views))
+    rows = len(mission.rows) if mission.rows else 1
+    parts.append(_voxel_part(config.occupancy, k, pixels, views * rows))
     return MemoryEstimate(tuple(parts))
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from octosplat.core.errors import ValidationError
 from octosplat.core.interfaces import PluginConfig
@@ -57,10 +57,18 @@ class CameraConfig(PluginConfig):
 
 
 class MissionConfig(PluginConfig):
-    """What one run does: which waypoints, how many viewpoints, seed and device."""
+    """What one run does: which rows and waypoints, how many viewpoints, seed and device."""
 
+    rows: list[int] | None = Field(
+        None,
+        description="Crop rows to map one after the other, each into a splat submap of its own that is "
+        "saved to rows/row_<K>/ and dropped from memory when the robot leaves the row (the occupancy map "
+        "stays one); rows of the scene (scene.rows). null: one map of the scene's waypoints.",
+    )
     waypoints: list[int] | None = Field(
-        None, description="Indices of the base waypoints to visit (null: all of the scene's, six per row)."
+        None,
+        description="Indices of the base waypoints to visit (null: all of the scene's, six per row); with "
+        "rows, indices into each row's six.",
     )
     viewpoints_per_waypoint: int = Field(
         12, ge=1, le=10_000, description="Successful viewpoints to observe at each waypoint (the paper's 12)."
@@ -80,6 +88,18 @@ class MissionConfig(PluginConfig):
         True,
         description="Integrate occupancy and map splats concurrently (the paper's Parallel Mapping).",
     )
+
+    @field_validator("rows")
+    @classmethod
+    def _rows_once_each(cls, rows: list[int] | None) -> list[int] | None:
+        if rows is None:
+            return None
+        if not rows:
+            raise ValueError("at least one row is needed (null maps the scene's waypoints), got []")
+        twice = sorted({r for r in rows if rows.count(r) > 1})
+        if twice:
+            raise ValueError(f"row {twice[0]} is listed more than once, got {rows}")
+        return rows
 
 
 class EvalConfig(PluginConfig):
@@ -112,7 +132,8 @@ class EvalConfig(PluginConfig):
         description="After each mapped viewpoint of a live run, record the fruit recall so far (true "
         "fruit points within threshold of a fruit Gaussian) as the timings.csv coverage column, and "
         "write coverage_curve and viewpoints_to_coverage (the first viewpoint count reaching 80% of "
-        "the final value) to metrics.json; off by default: a KD-tree per viewpoint costs time. "
+        "the final value) to metrics.json (a mission over rows: the recall of the row being mapped); off "
+        "by default: a KD-tree per viewpoint costs time. "
         "Needs ground truth (eval.enabled not false).",
     )
 

@@ -4,6 +4,10 @@ Per base waypoint the loop collects up to ``mission.viewpoints_per_waypoint`` su
 viewpoints. After each one the whole run state is checkpointed atomically, so a killed run
 resumes where it stopped and ends with the same maps as an uninterrupted one. A frame that
 fails validation is skipped and counted; it never stops the run.
+
+A mission over rows (``mission.rows``) visits each row's waypoints in turn and maps each row into
+a splat submap of its own (:mod:`octosplat.pipeline.rows`): when the robot leaves a row, its
+backbone is saved to the run folder and replaced by a fresh one.
 """
 
 from __future__ import annotations
@@ -18,6 +22,14 @@ from octosplat.core.errors import ValidationError
 from octosplat.core.types import SemanticClass, Viewpoint
 from octosplat.pipeline.build import Components
 from octosplat.pipeline.mapper import Mapper, MappingLog
+from octosplat.pipeline.rows import (
+    MissionRows,
+    RowSubmaps,
+    fresh_backbone,
+    mission_rows,
+    release,
+    selected_waypoints,
+)
 from octosplat.pipeline.timing import ViewpointTiming
 
 log = logging.getLogger(__name__)
@@ -117,9 +129,22 @@ class ActiveLoop:
         on_viewpoint: called after every successful viewpoint with ``(loop, frame, timing)``;
             the run folder uses it to checkpoint, to record and to update a viewer.
         progress: an object with ``update(state, timing, total)`` (a progress bar), or None.
+        submaps: where a mission over rows keeps the rows it has left (default: the run folder
+            of the build context, :class:`~octosplat.pipeline.rows.RowSubmaps`).
+
+    Raises:
+        ValidationError: naming ``mission.waypoints`` or ``mission.rows`` when the scene has no
+            such waypoints or rows.
     """
 
-    def __init__(self, config: Any, components: Components, on_viewpoint=None, progress=None) -> None:
+    def __init__(
+        self,
+        config: Any,
+        components: Components,
+        on_viewpoint=None,
+        progress=None,
+        submaps: RowSubmaps | None = None,
+    ) -> None:
         self.config = config
         self.c = components
         self.on_viewpoint = on_viewpoint
@@ -129,19 +154,15 @@ class ActiveLoop:
         """The :class:`~octosplat.planning.selection.PlanStepResult` of the latest planning step
         (scored candidates, frontiers, chosen viewpoints), or None before the first; not
         checkpointed."""
-        all_waypoints = self.c.scene.base_waypoints()
-        wanted = config.mission.waypoints
-        if wanted is None:
-            self.waypoints = list(all_waypoints)
+        self.rows: MissionRows | None = None
+        """The mission's rows and their waypoints (None: one map of the scene's waypoints)."""
+        self.submaps: RowSubmaps | None = None
+        if config.mission.rows is None:
+            self.waypoints = selected_waypoints(self.c.scene.base_waypoints(), config.mission.waypoints)
         else:
-            bad = [i for i in wanted if not 0 <= i < len(all_waypoints)]
-            if bad:
-                raise ValidationError(
-                    "mission.waypoints",
-                    bad,
-                    f"indices in [0, {len(all_waypoints) - 1}] of the scene's waypoints",
-                )
-            self.waypoints = [all_waypoints[i] for i in wanted]
+            self.rows = mission_rows(config, self.c.scene)
+            self.waypoints = self.rows.waypoints
+            self.submaps = submaps or RowSubmaps(self.c.context.out_dir, config.output.gaussians_ply)
         if not self.waypoints:
             raise ValidationError("scene", type(self.c.scene).__name__, "a scene with base waypoints")
         self.mapper = Mapper.from_config(config, components)
@@ -149,6 +170,17 @@ class ActiveLoop:
     def close(self) -> None:
         """Stop the mapping threads."""
         self.mapper.close()
+
+    def row_at(self, cursor: int) -> int | None:
+        """The row of waypoint ``cursor`` (None outside a mission over rows or past its end)."""
+        if self.rows is None or not 0 <= cursor < len(self.waypoints):
+            return None
+        return self.rows.waypoint_rows[cursor]
+
+    @property
+    def current_row(self) -> int | None:
+        """The row the robot maps now (None outside a mission over rows or once it is done)."""
+        return self.row_at(self.state.waypoint_cursor)
 
     @property
     def total_viewpoints(self) -> int:
@@ -211,7 +243,7 @@ class ActiveLoop:
             self._next_waypoint()
             return True
         base = self.waypoints[s.waypoint_cursor]
-        timing = ViewpointTiming(index=s.viewpoints, waypoint=s.waypoint_cursor)
+        timing = ViewpointTiming(index=s.viewpoints, waypoint=s.waypoint_cursor, crop_row=self.current_row)
         if not s.queue:
             s.queue = self.plan(base, timing)
             if not s.queue:
@@ -240,7 +272,9 @@ class ActiveLoop:
             from octosplat.eval.coverage import COLUMN, fruit_coverage
             from octosplat.pipeline.evaluate import fruit_points
 
-            truth = self.c.truth_scene.ground_truth().points
+            row = self.current_row
+            scene = self.c.truth_scene if row is None else self.rows.scenes[row]
+            truth = scene.ground_truth().points
             cover = fruit_coverage(fruit_points(self.c), truth, self.config.eval.threshold)
             s.timings[-1][COLUMN] = round(cover, 6)  # outside the timed phases
         s.current = vp
@@ -253,12 +287,25 @@ class ActiveLoop:
 
     def _next_waypoint(self) -> None:
         s = self.state
+        left = self.current_row
         s.waypoint_cursor += 1
         s.successes = 0
         s.failures = 0
         s.queue = []
         if s.waypoint_cursor >= len(self.waypoints):
             s.done = True
+        if left is not None and self.current_row != left:
+            self._leave_row(left)
+
+    def _leave_row(self, row: int) -> None:
+        """Save row ``row``'s submap and put a fresh backbone in its place (for the next row, or
+        an empty one once the mission is done), so one row's splats are in memory at a time."""
+        n = self.c.backbone.num_gaussians
+        viewpoints = sum(1 for t in self.state.timings if t.get("row") == row)
+        folder = self.submaps.save(row, self.c.backbone, {"viewpoints": viewpoints})
+        log.info("row %d: submap of %d Gaussians saved to %s", row, n, folder)
+        release(self.c)
+        self.c.backbone = fresh_backbone(self.config, self.c)
 
     def run(self) -> LoopState:
         """Step until the mission is done; returns the final state."""

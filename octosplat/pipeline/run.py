@@ -2,7 +2,10 @@
 
 Folder layout: ``config.yaml`` (resolved), ``checkpoints/`` (latest run state), ``metrics.json``,
 ``timings.csv``, ``gaussians.ply``, ``fruit_points.ply``, ``fruits.csv``, ``report.md`` + PNGs.
-Every file is written atomically, so a crash never leaves a half-written one.
+A mission over rows has no top-level ``gaussians.ply``: each row's submap is in
+``rows/row_<K>/`` (``gaussians.ply``, ``backbone.ckpt``), metrics.json has a ``rows`` section
+beside the totals and fruits.csv a ``row`` column. Every file is written atomically, so a crash
+never leaves a half-written one.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from octosplat.core.errors import ConfigError, ValidationError
 from octosplat.io.atomic import write_csv, write_json, write_text
 from octosplat.io.checkpoint import CheckpointDir
 from octosplat.pipeline.build import Components, build_components
-from octosplat.pipeline.evaluate import Evaluation, evaluate
+from octosplat.pipeline.evaluate import Evaluation, evaluate, evaluate_rows
 from octosplat.pipeline.loop import ActiveLoop, LoopState
 from octosplat.pipeline.mapper import MappingLog
 from octosplat.pipeline.provenance import provenance
@@ -123,7 +126,7 @@ class RunFolder:
         self, config: Any, c: Components, loop: MappingLog, ev: Evaluation, wall_s: float
     ) -> dict:
         """metrics.json, timings.csv, PLYs, fruits.csv and report.md; returns the metrics."""
-        from octosplat.eval.phenotyping import write_fruits_csv
+        from octosplat.eval.phenotyping import FRUITS_CSV_FIELDS
         from octosplat.splat.export import write_point_cloud_ply
 
         rows = loop.timings
@@ -154,18 +157,21 @@ class RunFolder:
             log.info("transport: %s", metrics["transport"])
         cuda = [r["cuda_peak_mb"] for r in rows if r.get("cuda_peak_mb") is not None]
         metrics["cuda_peak_memory_mb"] = max(cuda) if cuda else None
+        if ev.rows:
+            metrics["rows"] = {str(r): _row_metrics(r, e, rows) for r, e in ev.rows.items()}
         write_json(self.dir / "metrics.json", metrics)
         if rows:
             write_csv(self.dir / "timings.csv", rows)
-        if c.backbone is not None and config.output.gaussians_ply:
+        if c.backbone is not None and config.output.gaussians_ply and not ev.rows:
             c.backbone.export_ply(self.dir / "gaussians.ply")
         write_point_cloud_ply(self.dir / "fruit_points.ply", ev.fruit_points)
-        write_fruits_csv(self.dir / "fruits.csv", ev.phenotyping)
+        fields = ("row", *FRUITS_CSV_FIELDS) if ev.rows else FRUITS_CSV_FIELDS
+        write_csv(self.dir / "fruits.csv", ev.fruit_table(), fields)
         if config.output.report:
             self._report(config, c, loop, ev, metrics, per_vp)
         from octosplat.transport.products import publish_run_products
 
-        publish_run_products(c.transport, ev.phenotyping.rows(), ev.fruit_points, metrics)
+        publish_run_products(c.transport, ev.fruit_table(), ev.fruit_points, metrics)
         return metrics
 
     def _report(
@@ -173,7 +179,9 @@ class RunFolder:
     ) -> None:
         from octosplat.eval.report import view_panel, write_report
 
-        if c.backbone is not None and c.backbone.num_gaussians:
+        if ev.map_points is not None:
+            pts, labels = ev.map_points, ev.map_labels
+        elif c.backbone is not None and c.backbone.num_gaussians:
             from octosplat.pipeline.loop import gaussian_class_probs
 
             pts = c.backbone.points()
@@ -195,6 +203,7 @@ class RunFolder:
             "scene": config.scene.type,
             "backbone": "none (occupancy only)" if c.backbone is None else c.backbone.name,
             "mixins": ", ".join(c.backbone.mixin_names) if c.backbone is not None else "-",
+            **({"rows": ", ".join(str(r) for r in ev.rows)} if ev.rows else {}),
             "occupancy": f"{config.occupancy.type} @ {getattr(config.occupancy, 'resolution', '?')} m",
             "segmenter": config.segmenter.type,
             "viewpoints": loop.viewpoints,
@@ -297,10 +306,24 @@ def _run_built(
         if bar is not None:
             bar.stop()
         folder.close()
-    ev = evaluate(config, c)
+    if mapper.rows is not None:
+        ev = evaluate_rows(config, c, mapper.rows, mapper.submaps)
+    else:
+        ev = evaluate(config, c)
     wall = time.perf_counter() - t0
     metrics = folder.write_outputs(config, c, mapper.state, ev, wall)
     return metrics
+
+
+def _row_metrics(row: int, ev: Evaluation, timings: list[dict]) -> dict:
+    """metrics.json's section of one row: its evaluation, viewpoints, seconds per viewpoint and
+    the peak memory by the end of the row."""
+    own = [t for t in timings if t.get("row") == row]
+    out = dict(ev.metrics)
+    out["viewpoints"] = len(own)
+    out["seconds_per_viewpoint"] = {k: round(v, 4) for k, v in summarize(own).items()}
+    out["peak_memory_mb"] = max((float(t["rss_mb"]) for t in own), default=None)
+    return out
 
 
 class _Stop(Exception):

@@ -33,7 +33,8 @@ def cuda_peak_mb() -> float | None:
 
 @dataclass
 class ViewpointTiming:
-    """Wall time per phase (seconds) and memory after one viewpoint."""
+    """Wall time per phase (seconds) and memory after one viewpoint (``crop_row``: the crop row of a
+    mission over rows, else None)."""
 
     index: int
     waypoint: int
@@ -41,6 +42,7 @@ class ViewpointTiming:
     num_gaussians: int = 0
     rss_mb: float = 0.0
     cuda_mb: float | None = None
+    crop_row: int | None = None
 
     @contextmanager
     def phase(self, name: str) -> Iterator[None]:
@@ -59,6 +61,8 @@ class ViewpointTiming:
     def row(self) -> dict[str, float | int | None]:
         """A flat row for timings.csv."""
         out: dict[str, float | int | None] = {"viewpoint": self.index, "waypoint": self.waypoint}
+        if self.crop_row is not None:
+            out["row"] = self.crop_row
         for p in PHASES:
             out[f"{p}_s"] = round(self.seconds.get(p, 0.0), 6)
         out["total_s"] = round(self.total, 6)
