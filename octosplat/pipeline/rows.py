@@ -4,7 +4,9 @@ row's splats as a submap of its own.
 A row's submap is a backbone of its own (its own Gaussian store and keyframes), built fresh when
 the robot enters the row, saved to ``rows/row_<K>/`` of the run folder when it leaves and dropped
 from memory then, so memory does not grow with the rows; the occupancy map stays one, global.
-Nothing here plans, maps or evaluates.
+A killed run resumes in the row it was in (``octosplat run --resume``): the rows it had left are in
+the run folder, the current row's backbone is in the run's checkpoint (a row left again on resume
+is saved again, with the same content). Nothing here plans, maps or evaluates.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """A mission over crop rows on a tiny three-row greenhouse: per-row submaps saved and dropped,
-the global occupancy map, per-row and total evaluation, bad rows."""
+the global occupancy map, per-row and total evaluation, resume across rows, bad rows."""
 
 from __future__ import annotations
 
@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from state_compare import assert_same_state
 
 from octosplat.config import load_config
 from octosplat.core.errors import ConfigError, ValidationError
-from octosplat.io.checkpoint import load_checkpoint
+from octosplat.io.checkpoint import CheckpointDir, load_checkpoint
 from octosplat.pipeline.rows import ROWS_DIR, SUBMAP_PLY, SUBMAP_STATE, row_folder
 from octosplat.pipeline.run import run
 from octosplat.splat.export import read_gaussian_ply
@@ -136,6 +137,28 @@ def test_fruits_csv_carries_the_row(reference) -> None:
     assert len(table) == m["fruit_count"]
     for r in ROWS:
         assert sum(int(t["row"]) == r for t in table) == m["rows"][str(r)]["fruit_count"]
+
+
+def test_a_run_stopped_in_row_three_resumes_there_and_ends_as_an_uninterrupted_one(reference, tmp_path):
+    ref_out, ref, _ = reference
+    out = tmp_path / "stopped"
+    config = load_config(SMOKE, THREE_ROWS)
+    assert run(config, out, progress=False, stop_after=2) == {}  # at the end of row 1, not yet left
+    assert not (out / ROWS_DIR).exists()
+    assert run(None, out, resume=True, progress=False, stop_after=3) == {}  # in row 3 (row 5)
+    assert sorted(p.name for p in (out / ROWS_DIR).iterdir()) == ["row_1", "row_2"]
+    state, step = CheckpointDir(out / "checkpoints").load_latest()
+    assert step == 5 and state["loop"]["waypoint_cursor"] == 2
+    m = run(None, out, resume=True, progress=False)
+    for k in COMPARED:
+        assert m[k] == pytest.approx(ref[k], rel=1e-6), k
+    for r in ROWS:
+        for k in COMPARED:
+            assert m["rows"][str(r)][k] == pytest.approx(ref["rows"][str(r)][k], rel=1e-6), (r, k)
+        a = load_checkpoint(row_folder(out, r) / SUBMAP_STATE)
+        b = load_checkpoint(row_folder(ref_out, r) / SUBMAP_STATE)
+        assert_same_state(a["store"], b["store"], f"row {r} store")
+    assert (out / "fruits.csv").read_text() == (ref_out / "fruits.csv").read_text()
 
 
 def test_a_mission_over_one_row_maps_what_the_plain_mission_maps(tmp_path) -> None:
