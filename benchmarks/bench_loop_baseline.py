@@ -8,18 +8,22 @@ mission (``mission.waypoints`` and ``mission.viewpoints_per_waypoint`` set alike
 
 * ``hybrid``: ``bench.yaml`` (semantic_voxels at 0.05 m for planning, SGS with robust mapping and
   background pruning for the reconstruction);
-* ``octomap_0.01m``: ``bench_octomap_plugin_0.01.yaml``, the paper's baseline: a semantic OctoMap
-  at 0.01 m on OctoMap itself (the ``octomap`` map), no splats;
-* ``semantic_voxels_0.01m``: ``bench_octomap_0.01.yaml``, the same baseline on our
-  ``semantic_voxels`` kernel (several times faster than OctoMap), reported without a target.
+* ``octomap_plugin_0.01m``: ``bench_octomap_plugin_0.01.yaml``, the paper's baseline: a semantic
+  OctoMap at 0.01 m on OctoMap itself (the ``octomap`` map), no splats;
+* ``octomap_0.01m``: ``bench_octomap_0.01.yaml``, the same baseline on our ``semantic_voxels``
+  kernel (several times faster than OctoMap), reported without a target.
+
+The names are the bench's (``octosplat bench``, its report's runtime table).
 
 Per viewpoint: the wall time of each phase (the columns of timings.csv; ``mapping`` is the wall
 time of the parallel occupancy and splat updates, ``total`` the viewpoint's) and the process CPU
 time (every thread) of the loop steps that produced it. Medians over viewpoints are printed, means
-beside them; with ``--viewpoints 1`` every viewpoint starts with a planning step. Target: the
-hybrid loop's median CPU seconds per viewpoint at most 1.0x the 0.01 m OctoMap loop's. On a shared
-machine wall time is noisy; CPU time per viewpoint is the figure to trust. Compiled kernels are
-built (or loaded from the cache) before anything is timed; no checkpoints, outputs or evaluation.
+beside them (a median leaves out the viewpoints that planned when fewer than half do; the mean is
+the mission's cost per viewpoint); with ``--viewpoints 1`` every viewpoint starts with a planning
+step. Target: the hybrid loop's median CPU seconds per viewpoint at most 1.0x the 0.01 m OctoMap
+loop's. On a shared machine wall time is noisy; CPU time per viewpoint is the figure to trust.
+Compiled kernels are built (or loaded from the cache) before anything is timed; no checkpoints,
+outputs or evaluation.
 """
 
 from __future__ import annotations
@@ -43,8 +47,8 @@ TARGET = 1.0
 
 LOOPS = (
     ("hybrid", "bench.yaml"),
-    ("octomap_0.01m", "bench_octomap_plugin_0.01.yaml"),
-    ("semantic_voxels_0.01m", "bench_octomap_0.01.yaml"),
+    ("octomap_plugin_0.01m", "bench_octomap_plugin_0.01.yaml"),
+    ("octomap_0.01m", "bench_octomap_0.01.yaml"),
 )
 """(name, config file in the config folder) of the loops compared, in the order they run."""
 
@@ -168,14 +172,14 @@ def comparisons(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]
     and mean); against the OctoMap loop with the target's verdict on the median CPU ratio."""
     out: dict[str, dict[str, Any]] = {}
     hybrid = results.get("hybrid")
-    for base in ("octomap_0.01m", "semantic_voxels_0.01m"):
+    for base in ("octomap_plugin_0.01m", "octomap_0.01m"):
         other = results.get(base)
         if hybrid is None or other is None:
             continue
         entry: dict[str, Any] = {
             f"{k}_{s}": ratio(hybrid[k][s], other[k][s]) for k in ("cpu", "wall") for s in ("median", "mean")
         }
-        if base == "octomap_0.01m":
+        if base == "octomap_plugin_0.01m":
             r = entry["cpu_median"]
             entry["target"] = TARGET
             entry["met"] = None if r is None else r <= TARGET
@@ -188,17 +192,25 @@ def _num(v: float | None, fmt: str = "7.2f") -> str:
 
 
 def report(results: dict[str, dict[str, Any]], compared: dict[str, dict[str, Any]]) -> str:
-    """The printed tables: per loop median (mean) seconds per viewpoint, then the ratios."""
+    """The printed tables: per loop the seconds per viewpoint (cpu, wall), each phase's wall
+    seconds per viewpoint, then the ratios."""
     lines = [
-        "seconds per viewpoint, median (mean); phases are wall time",
-        f"{'loop':<22} {'occupancy':<22} {'vps':>3} {'cpu':>17} {'wall':>17}  "
-        + " ".join(f"{p[:10]:>10}" for p in PHASES),
+        "seconds per viewpoint, median (mean)",
+        f"{'loop':<22} {'occupancy':<24} {'vps':>3} {'cpu':>17} {'wall':>17}",
     ]
     for name, r in results.items():
         cpu = f"{_num(r['cpu']['median'])} ({_num(r['cpu']['mean'])})"
         wall = f"{_num(r['wall']['median'])} ({_num(r['wall']['mean'])})"
-        phases = " ".join(_num(r["phases"][p]["median"], "10.2f") for p in PHASES)
-        lines.append(f"{name:<22} {r['occupancy']:<22} {r['viewpoints']:>3} {cpu:>17} {wall:>17}  {phases}")
+        lines.append(f"{name:<22} {r['occupancy']:<24} {r['viewpoints']:>3} {cpu:>17} {wall:>17}")
+    lines += [
+        "wall seconds per viewpoint by phase, median / mean",
+        f"{'loop':<22} " + " ".join(f"{p:>17}" for p in PHASES),
+    ]
+    for name, r in results.items():
+        cells = [
+            f"{_num(r['phases'][p]['median'], '.2f')} / {_num(r['phases'][p]['mean'], '.2f')}" for p in PHASES
+        ]
+        lines.append(f"{name:<22} " + " ".join(f"{c:>17}" for c in cells))
     for base, c in compared.items():
         head = f"hybrid / {base}:"
         line = (

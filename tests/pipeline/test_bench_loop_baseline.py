@@ -28,7 +28,7 @@ def test_the_three_loops_share_scene_and_mission_and_differ_in_the_map(bench):
     overrides = bench.loop_overrides([0, 2], 1, ["scene.row=5"])
     assert overrides[:2] == ["mission.viewpoints_per_waypoint=1", "output.progress=false"]
     loops = {name: cfg for name, _, cfg in bench.load_loop_configs(ROOT / "configs", overrides)}
-    assert list(loops) == ["hybrid", "octomap_0.01m", "semantic_voxels_0.01m"]
+    assert list(loops) == ["hybrid", "octomap_plugin_0.01m", "octomap_0.01m"]
     for cfg in loops.values():
         assert cfg.mission.waypoints == [0, 2] and cfg.mission.viewpoints_per_waypoint == 1
         assert (cfg.scene.row, cfg.scene.replica, cfg.scene.seed) == (5, 1, 0)
@@ -79,8 +79,10 @@ def times(bench, name, cpu, wall, planning):
 def test_summary_ratios_and_the_targets_verdict(bench):
     results = {
         "hybrid": bench.summary(times(bench, "hybrid", [2.0, 4.0, 3.0], [5.0, 9.0, 7.0], [1.0, 0.0, 0.0])),
-        "octomap_0.01m": bench.summary(times(bench, "om", [4.0, 6.0, 20.0], [8.0, 9.0, 30.0], [9.0, 0, 0])),
-        "semantic_voxels_0.01m": bench.summary(times(bench, "sv", [1.0, 2.0], [2.0, 3.0], [0.5, 0.5])),
+        "octomap_plugin_0.01m": bench.summary(
+            times(bench, "om", [4.0, 6.0, 20.0], [8.0, 9.0, 30.0], [9.0, 0, 0])
+        ),
+        "octomap_0.01m": bench.summary(times(bench, "sv", [1.0, 2.0], [2.0, 3.0], [0.5, 0.5])),
     }
     h = results["hybrid"]
     assert h["viewpoints"] == 3 and h["cpu"] == {"median": 3.0, "mean": 3.0}
@@ -88,25 +90,25 @@ def test_summary_ratios_and_the_targets_verdict(bench):
         1 / 3
     )
     c = bench.comparisons(results)
-    om = c["octomap_0.01m"]
+    om = c["octomap_plugin_0.01m"]
     assert om["cpu_median"] == pytest.approx(0.5) and om["cpu_mean"] == pytest.approx(0.3)
     assert om["wall_median"] == pytest.approx(7 / 9) and om["met"] is True and om["target"] == 1.0
-    sv = c["semantic_voxels_0.01m"]
+    sv = c["octomap_0.01m"]
     assert sv["cpu_median"] == pytest.approx(2.0) and "met" not in sv  # reported, no target
     text = bench.report(results, c)
-    assert "hybrid / octomap_0.01m:" in text and "target <= 1.0x on median cpu: met" in text
-    assert "hybrid / semantic_voxels_0.01m:" in text and text.count("target") == 1
+    assert "hybrid / octomap_plugin_0.01m:" in text and "target <= 1.0x on median cpu: met" in text
+    assert "hybrid / octomap_0.01m:" in text and text.count("target") == 1
     slower = dict(results, hybrid=bench.summary(times(bench, "h", [7.0], [5.0], [0.0])))
-    assert bench.comparisons(slower)["octomap_0.01m"]["met"] is False  # 7.0 against a median of 6.0
+    assert bench.comparisons(slower)["octomap_plugin_0.01m"]["met"] is False  # 7.0 against a median of 6.0
     assert "target <= 1.0x on median cpu: not met" in bench.report(slower, bench.comparisons(slower))
     missing = bench.comparisons({"hybrid": results["hybrid"]})
     assert missing == {}
     empty = bench.summary(times(bench, "none", [], [], []))
     assert empty["cpu"]["median"] is None
     assert (
-        bench.comparisons({"hybrid": empty, "octomap_0.01m": results["octomap_0.01m"]})["octomap_0.01m"][
-            "met"
-        ]
+        bench.comparisons({"hybrid": empty, "octomap_plugin_0.01m": results["octomap_plugin_0.01m"]})[
+            "octomap_plugin_0.01m"
+        ]["met"]
         is None
     )
 
