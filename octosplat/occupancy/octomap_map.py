@@ -3,10 +3,11 @@
 The reference and baseline for :mod:`octosplat.occupancy.semantic_voxels`. Occupancy comes from
 OctoMap's own ``insertPointCloud`` (discretised rays, hit/miss model, clamping); pyoctomap has no
 multi-class tree, so class log-odds of hit voxels live in sorted numpy arrays keyed by voxel key
-and are updated with the same psi/phi rule. Read-outs (states, class
-distributions, leaves, ray casts) go through :mod:`octosplat.occupancy.octree_access`: compiled
-kernels that read OctoMap's nodes in place (pyoctomap binds neither computeRayKeys nor a batched
-search), or their pyoctomap-API twins (``kernel: reference``, slow, for tests and comparisons).
+and are updated with the same psi/phi rule. Read-outs (states, class distributions, leaves, ray
+casts) go through :mod:`octosplat.occupancy.octree_access`: compiled kernels that read OctoMap's
+nodes in place (pyoctomap binds neither computeRayKeys nor a batched search), fast enough for a
+whole active loop at 0.01 m, or their pyoctomap-API twins (``kernel: reference``, slow, for tests
+and comparisons).
 """
 
 from __future__ import annotations
