@@ -79,10 +79,10 @@ def merge_semantic_hits(
     l_min: float,
     l_max: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Add increments ``inc`` [U, C] to the class log-odds of sorted packed ``hit_keys`` [U] in the
-    semantic layer (sorted packed ``keys`` [S], ``h`` [S, C] float32), new voxels starting at
-    ``init``; clamped to [l_min, l_max]. Returns the new (keys, h); new rows are inserted in place
-    (O(S + U log S)), the twin of :func:`merge_semantic_hits_reference`."""
+    """Add increments ``inc`` [U, C] to the class log-odds of unique sorted packed ``hit_keys`` [U]
+    in the semantic layer (sorted packed ``keys`` [S], ``h`` [S, C] float32), new voxels starting at
+    ``init``; clamped to [l_min, l_max]. Returns new arrays (keys, h), the inputs untouched; new
+    rows go in at their sorted place (O(S + U log S)). Twin of :func:`merge_semantic_hits_reference`."""
     pos = np.searchsorted(keys, hit_keys)
     found = pos < len(keys)
     found[found] = keys[pos[found]] == hit_keys[found]
