@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -165,6 +166,11 @@ class RowSubmaps:
 
 
 def release(components: Any) -> None:
-    """Drop the components' backbone from memory (the caller puts another in its place)."""
+    """Drop the components' backbone from memory (the caller puts another in its place).
+
+    Its last reference goes, so it is freed at once; only when something still holds it in a
+    reference cycle does a full garbage collection run (a few tenths of a second)."""
+    held = weakref.ref(components.backbone)
     components.backbone = None
-    gc.collect()
+    if held() is not None:
+        gc.collect()
