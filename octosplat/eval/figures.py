@@ -283,10 +283,12 @@ def view_grid(panels: Sequence[ViewPanel | Mapping], tile_width: int = 220) -> I
 
 
 def _top_view_limits(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Limits around every point of ``xy`` [N, 2]: width to height between 3:1 and 1:1 (equal
+    axes; a map taller than wide, such as rows side by side, gets square limits)."""
     lo, hi = xy.min(axis=0), xy.max(axis=0)
     centre = (lo + hi) / 2
     half = np.maximum((hi - lo) * 0.55, 0.05)
-    half[1] = np.clip(half[1], half[0] / 3, half[0])  # aspect between 3:1 and 1:1, equal axes
+    half[1] = max(half[1], half[0] / 3)
     half[0] = max(half[0], half[1])
     return centre - half, centre + half
 

@@ -96,6 +96,17 @@ def test_top_view_legend_with_large_counts_and_path_fits_inside() -> None:
     assert top_view(np.full((3, 3), np.nan)).width > 0  # nothing finite to draw still works
 
 
+def test_top_view_of_rows_side_by_side_shows_every_row() -> None:
+    # six rows 2 m long, 2 m apart along y: a map far taller than wide
+    xs, ys = np.meshgrid(np.linspace(0.0, 2.0, 20), 2.0 * np.arange(6))
+    pts = np.c_[xs.ravel(), ys.ravel(), np.full(xs.size, 0.5)]
+    path = np.array([[1.0, -0.75, 0.8], [1.0, 9.25, 0.8]])
+    ax = top_view_figure(pts, np.full(len(pts), 2), path).axes[0]
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    assert y0 < -0.75 and y1 > 10.0 and x0 < 0.0 and x1 > 2.0
+    assert (x1 - x0) == pytest.approx(y1 - y0)  # square, not cut to the width
+
+
 def test_runtime_is_one_stacked_bar_proportional_to_the_phases() -> None:
     fig = runtime_figure({"a": 1.0, "b": 3.0}, unit="s / viewpoint")
     im = _render(fig)
