@@ -1,8 +1,10 @@
-"""Pinhole camera rendering of a :class:`~octosplat.sim.world.WorldMesh` with Open3D's
-``RaycastingScene``: RGB, metric z-depth, instance ids and semantic classes, noise-free.
+"""Pinhole camera rendering of a :class:`~octosplat.sim.world.WorldMesh`: RGB, metric z-depth,
+instance ids and semantic classes, noise-free.
 
-Lighting is a sun plus a sky dome. Sun shadows and sky visibility are baked once per triangle
-(a few occlusion rays each), so a frame costs one ray cast and a handful of vectorised gathers.
+A frame is a visibility pass, then shading. Visibility (``backend``) is ``raster``, the compiled
+z-buffer rasteriser of :mod:`octosplat.sim.raster`, or ``raycast``, Open3D's ``RaycastingScene``
+(the reference; both give the same per-pixel hits). Lighting is a sun plus a sky dome; sun
+shadows and sky visibility are baked once per vertex (a few occlusion rays each).
 Rays are ``R @ [(u + 0.5 - cx) / fx, (v + 0.5 - cy) / fy, 1]``: their length along the optical
 axis is 1, so the hit distance is the z-depth directly.
 """
@@ -20,9 +22,25 @@ import torch
 from octosplat.core import native
 from octosplat.core.errors import ValidationError
 from octosplat.core.types import CameraIntrinsics, check_rigid
+from octosplat.sim import raster
 from octosplat.sim.world import WorldMesh
 
 log = logging.getLogger(__name__)
+
+BACKENDS = ("raster", "raycast")
+"""Visibility passes: ``raster`` (compiled z-buffer rasteriser), ``raycast`` (Open3D, the reference)."""
+DEFAULT_BACKEND = "raster"
+
+
+def check_backend(backend: str, field: str = "backend") -> str:
+    """``backend`` if it is one of :data:`BACKENDS`.
+
+    Raises:
+        ValidationError: naming ``field`` otherwise.
+    """
+    if not isinstance(backend, str) or backend not in BACKENDS:
+        raise ValidationError(field, backend, f"one of {', '.join(BACKENDS)}")
+    return backend
 
 
 @dataclass(frozen=True)
@@ -87,15 +105,29 @@ class Renderer:
         mesh: the scene geometry and its per-triangle attributes.
         lighting: sun and sky.
         seed: seeds the baked-lighting ray directions.
+        backend: the visibility pass of :meth:`render` and :meth:`cast` (one of :data:`BACKENDS`);
+            ``raster`` falls back to ``raycast``, with a logged warning, where its kernel does
+            not build.
+
+    Raises:
+        ValidationError: naming ``backend`` for an unknown one.
     """
 
-    def __init__(self, mesh: WorldMesh, lighting: Lighting | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        mesh: WorldMesh,
+        lighting: Lighting | None = None,
+        seed: int = 0,
+        backend: str = DEFAULT_BACKEND,
+    ) -> None:
         self.mesh = mesh
         self.lighting = lighting or Lighting()
+        self.backend = check_backend(backend)
         self._sun = self.lighting.sun_direction
         self._rays_cache: dict[CameraIntrinsics, np.ndarray] = {}
-        self._vertices = mesh.vertices
-        self._scene = self._build_scene(mesh.vertices)
+        self._vertices = np.asarray(mesh.vertices, np.float32)
+        self._scene: o3d.t.geometry.RaycastingScene | None = None
+        self._rasterizer: raster.Rasterizer | None = None
         self._bake(np.random.default_rng([seed, 3]))
 
     # -- geometry ------------------------------------------------------------------------------
@@ -110,12 +142,22 @@ class Renderer:
     def set_vertices(self, vertices: np.ndarray) -> None:
         """Move the vertices [V, 3] (plant sway); the baked lighting is kept."""
         self._vertices = np.asarray(vertices, np.float32)
-        self._scene = self._build_scene(self._vertices)
+        self._scene = None  # rebuilt when next needed: the rasteriser needs no acceleration structure
+        if self._rasterizer is not None:
+            self._rasterizer.set_vertices(self._vertices)
 
     @property
     def raycasting_scene(self) -> o3d.t.geometry.RaycastingScene:
         """The Open3D scene of the current geometry (for distance and visibility queries)."""
+        if self._scene is None:
+            self._scene = self._build_scene(self._vertices)
         return self._scene
+
+    def _raster(self) -> raster.Rasterizer | None:
+        """The rasteriser, or None where its kernel does not build (logged once)."""
+        if self._rasterizer is None and raster.kernel() is not None:
+            self._rasterizer = raster.Rasterizer(self._vertices, self.mesh.triangles)
+        return self._rasterizer
 
     def _bake(self, rng: np.random.Generator) -> None:
         """Per-vertex sun visibility (three jittered rays) and sky visibility (cosine-weighted)."""
@@ -158,7 +200,7 @@ class Renderer:
         )
 
     def _occluded(self, rays: np.ndarray) -> np.ndarray:
-        hit = self._scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=50.0)
+        hit = self.raycasting_scene.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=50.0)
         return hit.numpy().astype(np.float32)
 
     # -- rendering -----------------------------------------------------------------------------
@@ -171,20 +213,25 @@ class Renderer:
         return rays
 
     def render(
-        self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray, native: bool | None = None
+        self,
+        intrinsics: CameraIntrinsics,
+        T_world_cam: np.ndarray,
+        native: bool | None = None,
+        backend: str | None = None,
     ) -> RenderResult:
         """Render the camera ``intrinsics`` at ``T_world_cam`` [4, 4] (OpenCV axes to world).
 
         Args:
             intrinsics: the pinhole camera.
             T_world_cam: camera pose.
-            native: use the compiled kernel (True), the numpy reference (False) or the kernel
-                when it builds (None).
+            native: shade and make rays with the compiled kernel (True), the numpy reference
+                (False) or the kernel when it builds (None).
+            backend: the visibility pass (one of :data:`BACKENDS`; None: the renderer's own).
 
         Raises:
-            ValidationError: naming ``intrinsics`` or ``T_world_cam`` for a malformed camera.
+            ValidationError: naming ``intrinsics``, ``T_world_cam`` or ``backend`` when malformed.
         """
-        rays, hits = self.cast(intrinsics, T_world_cam, native)
+        rays, hits = self.cast(intrinsics, T_world_cam, native, backend)
         rgb, depth, inst, labels = self.shade(rays, hits, native)
         H, W = intrinsics.height, intrinsics.width
         return RenderResult(
@@ -192,13 +239,20 @@ class Renderer:
         )
 
     def cast(
-        self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray, native: bool | None = None
+        self,
+        intrinsics: CameraIntrinsics,
+        T_world_cam: np.ndarray,
+        native: bool | None = None,
+        backend: str | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
-        """Rays [H * W, 6] of the camera and what they hit: t_hit [P], triangle [P] int32 (-1 for
-        none), face normal [P, 3], barycentric uv [P, 2]."""
+        """Rays [P, 6] of the camera (P = H * W, row-major) and what they hit, as Open3D's
+        ``cast_rays`` reports it: t_hit [P] float32 z-depth (inf for none), triangle [P] int32 (-1
+        for none), unit face normal ``(v1 - v0) x (v2 - v0)`` [P, 3], barycentric uv [P, 2] of
+        vertices 1 and 2; by the visibility pass ``backend`` (None: the renderer's own)."""
         if not isinstance(intrinsics, CameraIntrinsics):
             raise ValidationError("intrinsics", type(intrinsics).__name__, "a CameraIntrinsics")
         T = check_rigid(T_world_cam, "T_world_cam")
+        backend = self.backend if backend is None else check_backend(backend)
         kernel = _pick_kernel(native)
         dirs = self._rays(intrinsics)
         R, origin = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
@@ -208,7 +262,10 @@ class Renderer:
             ).numpy()
         else:
             rays = make_rays_reference(dirs, R, origin)
-        out = self._scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
+        rasterizer = self._raster() if backend == "raster" else None
+        if rasterizer is not None:
+            return rays, rasterizer.cast(intrinsics, T)
+        out = self.raycasting_scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         hits = (
             out["t_hit"].numpy(),
             out["primitive_ids"].numpy().view(np.int32),

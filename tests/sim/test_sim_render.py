@@ -1,4 +1,5 @@
-"""The ray-cast camera: z-depth, pixel-centre convention, labels, kernel against reference."""
+"""The camera, with either visibility pass (raster, raycast): z-depth, pixel-centre convention,
+labels, shading kernel against reference."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from octosplat.sim.render import Renderer
 from octosplat.sim.world import World
 
 
-def _plane_and_ball() -> Renderer:
+def _plane_and_ball(backend: str = render.DEFAULT_BACKEND) -> Renderer:
     """A 4 x 4 m wall at y = 2 (background) and a fruit ball of radius 0.1 m at the origin."""
     w = World(seed=0)
     v = np.array([[-2, 2, -2], [2, 2, -2], [2, 2, 2], [-2, 2, 2]], float)
@@ -37,12 +38,12 @@ def _plane_and_ball() -> Renderer:
     )
     mesh = w.build()
     mesh.instance_class[1] = int(SemanticClass.FRUIT)  # fixtures default to background
-    return Renderer(mesh)
+    return Renderer(mesh, backend=backend)
 
 
-@pytest.fixture(scope="module")
-def renderer() -> Renderer:
-    return _plane_and_ball()
+@pytest.fixture(scope="module", params=render.BACKENDS)
+def renderer(request) -> Renderer:
+    return _plane_and_ball(request.param)
 
 
 def test_depth_is_z_along_the_optical_axis(renderer) -> None:
