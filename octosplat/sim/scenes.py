@@ -119,6 +119,11 @@ class SimSceneConfig(PluginConfig):
     sun_azimuth_deg: float | None = Field(
         None, description="Sun azimuth from +x towards +y, degrees (None: the scene's own lighting)."
     )
+    renderer: Literal["raster", "raycast"] = Field(
+        "raster",
+        description="Visibility pass of the camera: raster (compiled z-buffer rasteriser) or raycast "
+        "(Open3D's ray cast, the reference); the two differ only in a few pixels on object edges.",
+    )
 
 
 @dataclass(frozen=True)
@@ -156,7 +161,7 @@ class SimScene(GroundTruthScene, NoiseModelScene, MultiRowScene):
         sun = {"sun_elevation_deg": config.sun_elevation_deg, "sun_azimuth_deg": config.sun_azimuth_deg}
         light = dataclasses.replace(self.layout.lighting, **{k: v for k, v in sun.items() if v is not None})
         self.mesh = self.layout.world.build()
-        self.renderer = Renderer(self.mesh, light, seed=config.seed)
+        self.renderer = Renderer(self.mesh, light, seed=config.seed, backend=config.renderer)
         self._rest_vertices = self.mesh.vertices
         self._swayed = False
         self._truth: FruitTruth | None = None
