@@ -4,17 +4,20 @@ Run: ``python benchmarks/bench_sim.py [--repeats 4] [--rows 1 3 5]``.
 
 Frame: for each greenhouse row given, the camera at the six base waypoints' arm-like poses
 (``octosplat.sim.preview.preview_poses``) renders noise-free RGB, z-depth, instances and labels
-(``Renderer.render``). Peers, timed right before each render so that both see the same load:
+(``Renderer.render``) with both visibility passes side by side, in alternating order pose after
+pose so that both see the same load: ``raster`` (the compiled z-buffer rasteriser, the default)
+and ``raycast`` (Open3D's ``cast_rays``, the reference). For each: the median wall time of a
+frame and of its visibility pass with the rays' generation (``cast``), and the median process
+CPU time of a frame (every thread's: it stays meaningful on a machine shared with other jobs,
+where wall time is noisy).
+``raycast/raster`` is the median of per-pose ratios of frame times.
 
-* ``heightfield``: Open3D ``cast_rays`` of a 640x480 camera on a 199,712-triangle height field,
-  the reference case of the research notes (27.6 ms on an idle 2-core machine);
-* ``cast_rays``: Open3D ``cast_rays`` alone on the scene and the same rays (what the ray cast
-  costs; ``render / cast`` is the cost of shading on top).
-
-Reported are medians of per-frame times and of per-pair ratios; ``idle estimate`` scales the
-ratio to the height field by 27.6 ms, for machines too busy to time directly (the load average
-is printed). Also reported: the numpy reference shading, a full ``observe`` (colour and stereo
-depth noise added) and scene generation. Targets: <= 30 ms per frame, <= 2 s per row scene.
+Peer, timed right before each pose: ``heightfield``, Open3D ``cast_rays`` of a 640x480 camera on
+a 199,712-triangle height field, the reference case of the research notes (27.6 ms on an idle
+2-core machine); ``idle estimate`` scales the raster frame's ratio to it by 27.6 ms, for machines
+too busy to time directly (the load average is printed). Also reported: the numpy reference
+shading, a full ``observe`` (colour and stereo depth noise added) and scene generation. Targets:
+<= 30 ms per frame, <= 2 s per row scene.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import time
 import numpy as np
 import open3d as o3d
 
-from octosplat.sim import render
+from octosplat.sim import raster, render
 from octosplat.sim.meshing import grid_triangles
 from octosplat.sim.preview import preview_poses
 from octosplat.sim.scenes import GreenhouseScene, default_intrinsics
@@ -36,6 +39,7 @@ from octosplat.sim.scenes import GreenhouseScene, default_intrinsics
 FRAME_TARGET_MS = 30.0
 SCENE_TARGET_S = 2.0
 HEIGHTFIELD_IDLE_MS = 27.6
+BACKENDS = ("raster", "raycast")
 
 
 def heightfield_peer(cam) -> tuple[o3d.t.geometry.RaycastingScene, o3d.core.Tensor]:
@@ -51,39 +55,43 @@ def heightfield_peer(cam) -> tuple[o3d.t.geometry.RaycastingScene, o3d.core.Tens
     return scene, o3d.core.Tensor(np.ascontiguousarray(rays))
 
 
+def _timed(fn, *args, **kwargs) -> tuple[float, float]:
+    """Wall and process CPU seconds of one call."""
+    t, c = time.perf_counter(), time.process_time()
+    fn(*args, **kwargs)
+    return time.perf_counter() - t, time.process_time() - c
+
+
 def bench_frames(scene: GreenhouseScene, peer, repeats: int) -> dict[str, float]:
-    """Median milliseconds per 640x480 frame and per-pair ratios, over ``repeats`` x 6 poses."""
+    """Medians over ``repeats`` x 6 poses: ms per 640x480 frame and per visibility pass of each
+    backend (wall and process CPU), per-pose ratios, the height-field peer, numpy and observe."""
     cam = default_intrinsics(640, 480)
     hf_scene, hf_rays = peer
     poses = preview_poses(scene, 7)[1:]  # the six waypoint views
     r = scene.renderer
-    for T in poses:  # warm-up: kernel load, ray cache
-        r.render(cam, T)
-    t_ms: dict[str, list[float]] = {k: [] for k in ("heightfield", "cast", "render", "numpy", "observe")}
-    ratio: dict[str, list[float]] = {"cast/hf": [], "render/hf": [], "render/cast": []}
+    for T in poses:  # warm-up: kernel loads, ray cache, Open3D's BVH
+        for b in BACKENDS:
+            r.render(cam, T, backend=b)
+    t_ms: dict[str, list[float]] = {"heightfield": [], "numpy": [], "observe": []}
+    for b in BACKENDS:
+        t_ms.update({f"{b}": [], f"{b} cpu": [], f"{b} cast": []})
+    ratio: dict[str, list[float]] = {"raycast/raster": [], "raster/hf": []}
+    n = 0
     for _ in range(repeats):
         for T in poses:
-            rays, _ = r.cast(cam, T)
-            t = time.perf_counter()
-            hf_scene.cast_rays(hf_rays)
-            hf = time.perf_counter() - t
-            t = time.perf_counter()
-            r.raycasting_scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
-            cast = time.perf_counter() - t
-            t = time.perf_counter()
-            r.render(cam, T)
-            ren = time.perf_counter() - t
-            t = time.perf_counter()
-            scene.observe(cam, T)
-            t_ms["observe"].append(time.perf_counter() - t)
-            for k, v in (("heightfield", hf), ("cast", cast), ("render", ren)):
-                t_ms[k].append(v)
-            ratio["cast/hf"].append(cast / hf)
-            ratio["render/hf"].append(ren / hf)
-            ratio["render/cast"].append(ren / cast)
-        t = time.perf_counter()
-        r.render(cam, poses[0], native=False)
-        t_ms["numpy"].append(time.perf_counter() - t)
+            t_ms["heightfield"].append(_timed(hf_scene.cast_rays, hf_rays)[0])
+            frame = {}
+            for b in BACKENDS[:: 1 if n % 2 == 0 else -1]:  # alternate which goes first
+                wall, cpu = _timed(r.render, cam, T, backend=b)
+                t_ms[b].append(wall)
+                t_ms[f"{b} cpu"].append(cpu)
+                t_ms[f"{b} cast"].append(_timed(r.cast, cam, T, backend=b)[0])
+                frame[b] = wall
+            n += 1
+            ratio["raycast/raster"].append(frame["raycast"] / frame["raster"])
+            ratio["raster/hf"].append(frame["raster"] / t_ms["heightfield"][-1])
+            t_ms["observe"].append(_timed(scene.observe, cam, T)[0])
+        t_ms["numpy"].append(_timed(r.render, cam, poses[0], native=False)[0])
     out = {k: 1e3 * statistics.median(v) for k, v in t_ms.items()}
     out.update({k: statistics.median(v) for k, v in ratio.items()})
     return out
@@ -108,32 +116,37 @@ def main() -> None:
     ap.add_argument("--rows", type=int, nargs="+", default=[1, 3, 5], help="greenhouse rows to time")
     ap.add_argument("--build-repeats", type=int, default=3, help="scene builds per row")
     args = ap.parse_args()
-    kernel = "compiled" if render._kernel() is not None else "unavailable (numpy path)"
+    import torch  # after octosplat, which sets OpenMP's wait policy before torch loads libgomp
+
+    shade = "compiled" if render._kernel() is not None else "unavailable (numpy path)"
+    ras = "compiled" if raster.kernel() is not None else "unavailable (ray cast instead)"
     print(
-        f"# sim benchmark: {platform.machine()}, {os.cpu_count()} cores, load average "
-        f"{os.getloadavg()[0]:.2f} at start; shading kernel {kernel}"
+        f"# sim benchmark: {platform.machine()}, {os.cpu_count()} cores, {torch.get_num_threads()} "
+        f"threads, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', 'unset')}, load average "
+        f"{os.getloadavg()[0]:.2f} at start; shading kernel {shade}, rasterisation kernel {ras}"
     )
     peer = heightfield_peer(default_intrinsics(640, 480))
     print("\n## one 640x480 frame (RGB + depth + instances + labels): median ms, median ratios")
     print(
-        "| row | triangles | heightfield | cast_rays | render | numpy | observe | cast/hf | render/hf "
-        "| render/cast | idle estimate |"
+        "| row | triangles | raster | raster CPU | raster cast | raycast | raycast CPU | raycast cast "
+        "| raycast/raster | heightfield | numpy | observe | idle estimate |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     estimates = []
     for row in args.rows:
         scene = GreenhouseScene.create(row=row, replica=1)
         m = bench_frames(scene, peer, args.repeats)
-        est = m["render/hf"] * HEIGHTFIELD_IDLE_MS
+        est = m["raster/hf"] * HEIGHTFIELD_IDLE_MS
         estimates.append(est)
         print(
-            f"| {row} | {len(scene.mesh.triangles)} | {m['heightfield']:.1f} | {m['cast']:.1f} | "
-            f"{m['render']:.1f} | {m['numpy']:.1f} | {m['observe']:.1f} | {m['cast/hf']:.2f} | "
-            f"{m['render/hf']:.2f} | {m['render/cast']:.2f} | {est:.1f} ms |"
+            f"| {row} | {len(scene.mesh.triangles)} | {m['raster']:.1f} | {m['raster cpu']:.1f} | "
+            f"{m['raster cast']:.1f} | {m['raycast']:.1f} | {m['raycast cpu']:.1f} | "
+            f"{m['raycast cast']:.1f} | {m['raycast/raster']:.2f} | {m['heightfield']:.1f} | "
+            f"{m['numpy']:.1f} | {m['observe']:.1f} | {est:.1f} ms |"
         )
     med = statistics.median(estimates)
     print(
-        f"\nidle estimate over rows: {med:.1f} ms per frame, target {FRAME_TARGET_MS:.0f} ms "
+        f"\nidle estimate over rows (raster): {med:.1f} ms per frame, target {FRAME_TARGET_MS:.0f} ms "
         f"(ratio {med / FRAME_TARGET_MS:.2f})"
     )
     print("\n## one row scene generated (plants, world, lighting bake): median s")

@@ -5,6 +5,7 @@ object's edge may differ."""
 from __future__ import annotations
 
 import numpy as np
+import pydantic
 import pytest
 
 from octosplat.core.errors import ValidationError
@@ -15,6 +16,7 @@ from octosplat.sim import raster, render
 from octosplat.sim.meshing import Mesh, ObjectGroup
 from octosplat.sim.preview import preview_poses
 from octosplat.sim.render import Renderer
+from octosplat.sim.scenes import GreenhouseScene
 from octosplat.sim.world import World
 
 
@@ -22,6 +24,12 @@ from octosplat.sim.world import World
 def _kernel() -> None:
     if raster.kernel() is None:
         pytest.skip(f"rasterisation kernel unavailable: {raster.kernel_error()}")
+
+
+@pytest.fixture(scope="module")
+def dense_pepper_row() -> GreenhouseScene:
+    """Greenhouse row 3 (tall dense bell pepper), without neighbouring rows."""
+    return GreenhouseScene.create(row=3, replica=2, seed=1, neighbour_rows=False)
 
 
 def _both(renderer: Renderer, cam: CameraIntrinsics, T: np.ndarray) -> tuple[tuple, tuple]:
@@ -65,7 +73,7 @@ def _assert_agree(renderer: Renderer, cam: CameraIntrinsics, T: np.ndarray) -> N
     assert np.all(uv1 >= 0) and np.all(uv1.sum(axis=1) <= 1 + 1e-6)  # inside the triangle
 
 
-@pytest.mark.parametrize("crop", ["pepper_row", "tomato_row"])
+@pytest.mark.parametrize("crop", ["pepper_row", "dense_pepper_row", "tomato_row"])
 def test_raster_agrees_with_the_ray_cast_on_greenhouse_rows(crop, request, small_camera) -> None:
     scene = request.getfixturevalue(crop)
     poses = preview_poses(scene, 7) + scene.novel_view_poses(2, seed=3)
@@ -174,3 +182,11 @@ def test_raster_falls_back_to_the_ray_cast_without_its_kernel(monkeypatch) -> No
     ref_t, ref_p, _, _ = r.cast(cam, np.eye(4), backend="raycast")[1]
     assert np.array_equal(p, ref_p) and np.array_equal(t, ref_t)
     assert render.DEFAULT_BACKEND in render.BACKENDS
+
+
+def test_the_scene_config_picks_the_backend() -> None:
+    assert GreenhouseScene.Config().renderer == render.DEFAULT_BACKEND == "raster"
+    with pytest.raises(pydantic.ValidationError, match="renderer"):
+        GreenhouseScene.Config(renderer="opengl")
+    scene = GreenhouseScene.create(row=5, replica=1, neighbour_rows=False, renderer="raycast")
+    assert scene.renderer.backend == "raycast"
