@@ -30,9 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
-import statistics
 import sys
 import tempfile
 import time
@@ -41,6 +38,9 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from loop_timing import build_kernels, mean, median, number, ratio, run_header, timed_viewpoints  # noqa: E402
 
 TARGET = 1.0
 """Most the hybrid loop may take per viewpoint, as a multiple of the 0.01 m OctoMap loop's."""
@@ -97,17 +97,6 @@ def load_loop_configs(configs: Path, overrides: list[str]) -> list[tuple[str, st
     return [(name, file, load_config(configs / file, overrides)) for name, file in LOOPS]
 
 
-def build_kernels() -> None:
-    """Build or load every compiled kernel, so that no build is timed."""
-    from octosplat.core import native
-
-    for build in native.registered_kernels().values():
-        try:
-            build()
-        except RuntimeError:
-            pass  # that part falls back to its Python reference, as a run would
-
-
 def measure_loop(name: str, file: str, config: Any, out_dir: Path) -> LoopTimes:
     """Run the active loop of ``config`` to the end of its mission, timing each viewpoint."""
     from octosplat.pipeline.build import build_components
@@ -117,36 +106,15 @@ def measure_loop(name: str, file: str, config: Any, out_dir: Path) -> LoopTimes:
     times = LoopTimes(name, file, occupancy=f"{occ.type} {occ.resolution:g} m")
     times.phases = {p: [] for p in PHASES}
     loop = ActiveLoop(config, build_components(config, out_dir))
-    wall = cpu = 0.0
     try:
-        while True:
-            before = loop.state.viewpoints
-            t, c = time.perf_counter(), time.process_time()
-            going = loop.step()
-            wall += time.perf_counter() - t
-            cpu += time.process_time() - c
-            if loop.state.viewpoints > before:
-                row = loop.state.timings[-1]
-                times.wall.append(wall)
-                times.cpu.append(cpu)
-                for p in PHASES:
-                    times.phases[p].append(float(row.get(f"{p}_s", 0.0)))
-                wall = cpu = 0.0
-            if not going:
-                break
+        for viewpoint in timed_viewpoints(loop):
+            times.wall.append(viewpoint.wall)
+            times.cpu.append(viewpoint.cpu)
+            for p in PHASES:
+                times.phases[p].append(float(viewpoint.timings.get(f"{p}_s", 0.0)))
     finally:
         loop.close()
     return times
-
-
-def median(values: list[float]) -> float | None:
-    """Median, or None for no values."""
-    return float(statistics.median(values)) if values else None
-
-
-def mean(values: list[float]) -> float | None:
-    """Mean, or None for no values."""
-    return float(statistics.fmean(values)) if values else None
 
 
 def summary(times: LoopTimes) -> dict[str, Any]:
@@ -160,11 +128,6 @@ def summary(times: LoopTimes) -> dict[str, Any]:
         "phases": {p: {"median": median(v), "mean": mean(v)} for p, v in times.phases.items()},
     }
     return out
-
-
-def ratio(a: float | None, b: float | None) -> float | None:
-    """``a / b``, or None when either is missing or ``b`` is not positive."""
-    return None if a is None or b is None or b <= 0 else a / b
 
 
 def comparisons(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -187,10 +150,6 @@ def comparisons(results: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]
     return out
 
 
-def _num(v: float | None, fmt: str = "7.2f") -> str:
-    return "-".rjust(len(format(0.0, fmt))) if v is None else format(v, fmt)
-
-
 def report(results: dict[str, dict[str, Any]], compared: dict[str, dict[str, Any]]) -> str:
     """The printed tables: per loop the seconds per viewpoint (cpu, wall), each phase's wall
     seconds per viewpoint, then the ratios."""
@@ -199,8 +158,8 @@ def report(results: dict[str, dict[str, Any]], compared: dict[str, dict[str, Any
         f"{'loop':<22} {'occupancy':<24} {'vps':>3} {'cpu':>17} {'wall':>17}",
     ]
     for name, r in results.items():
-        cpu = f"{_num(r['cpu']['median'])} ({_num(r['cpu']['mean'])})"
-        wall = f"{_num(r['wall']['median'])} ({_num(r['wall']['mean'])})"
+        cpu = f"{number(r['cpu']['median'])} ({number(r['cpu']['mean'])})"
+        wall = f"{number(r['wall']['median'])} ({number(r['wall']['mean'])})"
         lines.append(f"{name:<22} {r['occupancy']:<24} {r['viewpoints']:>3} {cpu:>17} {wall:>17}")
     lines += [
         "wall seconds per viewpoint by phase, median / mean",
@@ -208,14 +167,15 @@ def report(results: dict[str, dict[str, Any]], compared: dict[str, dict[str, Any
     ]
     for name, r in results.items():
         cells = [
-            f"{_num(r['phases'][p]['median'], '.2f')} / {_num(r['phases'][p]['mean'], '.2f')}" for p in PHASES
+            f"{number(r['phases'][p]['median'], '.2f')} / {number(r['phases'][p]['mean'], '.2f')}"
+            for p in PHASES
         ]
         lines.append(f"{name:<22} " + " ".join(f"{c:>17}" for c in cells))
     for base, c in compared.items():
         head = f"hybrid / {base}:"
         line = (
-            f"{head:<36} cpu {_num(c['cpu_median'], '.2f')}x (mean {_num(c['cpu_mean'], '.2f')}x), "
-            f"wall {_num(c['wall_median'], '.2f')}x (mean {_num(c['wall_mean'], '.2f')}x)"
+            f"{head:<36} cpu {number(c['cpu_median'], '.2f')}x (mean {number(c['cpu_mean'], '.2f')}x), "
+            f"wall {number(c['wall_median'], '.2f')}x (mean {number(c['wall_mean'], '.2f')}x)"
         )
         if "target" in c:
             verdict = {True: "met", False: "not met", None: "not measured"}[c["met"]]
@@ -243,11 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.only:
         loops = [x for x in loops if x[0] in args.only]
     build_kernels()
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}, nice {os.nice(0)}"
-    )
-    print("command: " + " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]))
+    print(run_header(argv))
     print(
         f"mission: waypoints {args.waypoints}, {args.viewpoints} viewpoint(s) each; --set {overrides}",
         flush=True,

@@ -23,10 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import resource
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -35,6 +32,10 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from loop_timing import build_kernels, mean, median, number, ratio, run_header, timed_viewpoints  # noqa: E402
+
 CONFIG = ROOT / "configs" / "greenhouse_6rows.yaml"
 ALL_ROWS = (1, 2, 3, 4, 5, 6)
 
@@ -68,17 +69,6 @@ def overrides(n_rows: int, args: argparse.Namespace) -> list[str]:
     ]
 
 
-def build_kernels() -> None:
-    """Build or load every compiled kernel, so that no build is timed."""
-    from octosplat.core import native
-
-    for build in native.registered_kernels().values():
-        try:
-            build()
-        except RuntimeError:
-            pass  # that part falls back to its Python reference, as a run would
-
-
 def measure(n_rows: int, args: argparse.Namespace) -> dict[str, Any]:
     """Run the mission over the first ``n_rows`` rows in this process; per-viewpoint times, the
     row of each viewpoint, each row's Gaussians and the peak RSS."""
@@ -94,22 +84,11 @@ def measure(n_rows: int, args: argparse.Namespace) -> dict[str, Any]:
         loop = ActiveLoop(config, build_components(config, Path(tmp)))
         out["build_s"] = time.perf_counter() - t0
         out["rss_after_build_mb"] = peak_rss_mb()
-        wall = cpu = 0.0
         try:
-            while True:
-                before = loop.state.viewpoints
-                row = loop.current_row
-                t, c = time.perf_counter(), time.process_time()
-                going = loop.step()
-                wall += time.perf_counter() - t
-                cpu += time.process_time() - c
-                if loop.state.viewpoints > before:
-                    out["wall"].append(wall)
-                    out["cpu"].append(cpu)
-                    out["row"].append(loop.state.timings[-1].get("row", row))
-                    wall = cpu = 0.0
-                if not going:
-                    break
+            for viewpoint in timed_viewpoints(loop):
+                out["wall"].append(viewpoint.wall)
+                out["cpu"].append(viewpoint.cpu)
+                out["row"].append(viewpoint.timings.get("row", viewpoint.row))
         finally:
             loop.close()
         for r in loop.rows.rows:
@@ -129,21 +108,6 @@ def run_child(n_rows: int, args: argparse.Namespace) -> dict[str, Any]:
     if done.returncode != 0:
         raise RuntimeError(f"{n_rows} rows failed:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def median(values: list[float]) -> float | None:
-    """Median, or None for no values."""
-    return float(statistics.median(values)) if values else None
-
-
-def mean(values: list[float]) -> float | None:
-    """Mean, or None for no values."""
-    return float(statistics.fmean(values)) if values else None
-
-
-def ratio(a: float | None, b: float | None) -> float | None:
-    """``a / b``, or None when either is missing or ``b`` is not positive."""
-    return None if a is None or b is None or b <= 0 else a / b
 
 
 def summary(result: dict[str, Any]) -> dict[str, Any]:
@@ -195,10 +159,6 @@ def comparisons(results: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def _num(v: float | None, fmt: str = "7.3f") -> str:
-    return "-".rjust(len(format(0.0, fmt))) if v is None else format(v, fmt)
-
-
 def report(results: list[dict[str, Any]], compared: dict[str, Any]) -> str:
     """The printed tables: per N the medians, peak RSS and per-row medians; then the ratios."""
     lines = [
@@ -208,21 +168,22 @@ def report(results: list[dict[str, Any]], compared: dict[str, Any]) -> str:
     ]
     for r in results:
         rows = "  ".join(
-            f"{k}: {_num(v['cpu'], '.3f')}/{_num(v['wall'], '.3f')}/{v['gaussians']}"
+            f"{k}: {number(v['cpu'], '.3f')}/{number(v['wall'], '.3f')}/{v['gaussians']}"
             for k, v in r["per_row"].items()
         )
         lines.append(
-            f"{r['rows']:>4} {r['viewpoints']:>4} {_num(r['cpu'], '7.3f')} ({_num(r['cpu_mean'], '6.3f')}) "
-            f"{_num(r['wall'], '7.3f')} ({_num(r['wall_mean'], '6.3f')}) "
+            f"{r['rows']:>4} {r['viewpoints']:>4} "
+            f"{number(r['cpu'], '7.3f')} ({number(r['cpu_mean'], '6.3f')}) "
+            f"{number(r['wall'], '7.3f')} ({number(r['wall_mean'], '6.3f')}) "
             f"{r['peak_rss_mb']:>12.1f} {r['rss_after_build_mb']:>16.1f}  {rows}"
         )
     if compared:
         verdict = {True: "met", False: "not met", None: "not measured"}
         for n, v in compared["time"].items():
             lines.append(
-                f"time per viewpoint, {n} rows / 1 row: cpu {_num(v['cpu'], '.3f')}x "
-                f"(mean {_num(v['cpu_mean'], '.3f')}x), wall {_num(v['wall'], '.3f')}x "
-                f"(mean {_num(v['wall_mean'], '.3f')}x)"
+                f"time per viewpoint, {n} rows / 1 row: cpu {number(v['cpu'], '.3f')}x "
+                f"(mean {number(v['cpu_mean'], '.3f')}x), wall {number(v['wall'], '.3f')}x "
+                f"(mean {number(v['wall_mean'], '.3f')}x)"
             )
         lines.append(
             f"target: within {100 * compared['time_target']:.0f}% on median cpu: "
@@ -230,7 +191,7 @@ def report(results: list[dict[str, Any]], compared: dict[str, Any]) -> str:
         )
         rss = compared["rss"]
         lines.append(
-            f"peak RSS, {rss['rows']} rows / 1 row: {_num(rss['ratio'], '.3f')}x; "
+            f"peak RSS, {rss['rows']} rows / 1 row: {number(rss['ratio'], '.3f')}x; "
             f"target <= {compared['rss_target']:.1f}x: {verdict[compared['rss_met']]}"
         )
     return "\n".join(lines)
@@ -258,11 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.child is not None:
         print(json.dumps(measure(args.child, args)))
         return 0
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(
-        f"machine: {platform.machine()}, {os.cpu_count()} cores, load average {load:.1f}, nice {os.nice(0)}"
-    )
-    print("command: " + " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])]))
+    print(run_header(argv))
     print(f"--set {overrides(max(args.rows), args)}", flush=True)
     results = []
     for n in sorted(set(args.rows)):
