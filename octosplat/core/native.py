@@ -15,7 +15,7 @@ import os
 import platform
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,11 +42,14 @@ def _cflags() -> list[str]:
     return flags
 
 
-def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any:
+def load_extension(
+    name: str, sources: list[Path], verbose: bool = False, headers: Sequence[Path] = ()
+) -> Any:
     """Compile (if needed) and import the extension ``name`` built from ``sources``.
 
-    The build folder is keyed by a hash of the sources, the compiler flags, the Python and the
-    torch versions, so an edited kernel is rebuilt and an unchanged one is loaded from cache.
+    The build folder is keyed by a hash of the sources, the ``headers`` they include (not
+    compiled on their own), the compiler flags, the Python and the torch versions, so an edited
+    kernel or header is rebuilt and an unchanged one is loaded from cache.
 
     Raises:
         RuntimeError: when the compiler or ninja is missing or compilation fails; the message
@@ -61,7 +64,7 @@ def load_extension(name: str, sources: list[Path], verbose: bool = False) -> Any
         from torch.utils import cpp_extension
 
         digest = hashlib.sha256()
-        for src in sources:
+        for src in [*sources, *headers]:
             digest.update(Path(src).read_bytes())
         flags = _cflags()
         digest.update(" ".join(flags).encode())
