@@ -23,6 +23,7 @@ log = logging.getLogger(__name__)
 
 KERNEL_NAME = "octosplat_voxels"
 SOURCES = [Path(__file__).with_name("voxel_kernels.cpp")]
+HEADERS = [Path(__file__).with_name("ray_runs.h")]
 
 EndVoxels = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 """keys [M, 3] int64, votes [M, C] int64, hits [M] int32, stats [9] int64 (valid, rejected, beyond, box),
@@ -34,7 +35,7 @@ CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def build_native() -> Any:
     """Compile (once) and load the voxel kernels; raises RuntimeError when that is impossible."""
-    return native.load_extension(KERNEL_NAME, SOURCES)
+    return native.load_extension(KERNEL_NAME, SOURCES, headers=HEADERS)
 
 
 native.register_kernel(KERNEL_NAME, build_native)

@@ -21,6 +21,7 @@ log = logging.getLogger(__name__)
 
 KERNEL_NAME = "octosplat_octree"
 SOURCES = [Path(__file__).with_name("octree_kernels.cpp")]
+HEADERS = [Path(__file__).with_name("ray_runs.h")]
 TREE_HALF_KEYS = 32768
 """OctoMap's key offset: voxel keys in [-32768, 32768) are representable."""
 
@@ -30,7 +31,7 @@ CastResult = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 def build_native() -> Any:
     """Compile (once) and load the octree kernels; raises RuntimeError when that is impossible."""
-    return native.load_extension(KERNEL_NAME, SOURCES)
+    return native.load_extension(KERNEL_NAME, SOURCES, headers=HEADERS)
 
 
 native.register_kernel(KERNEL_NAME, build_native)

@@ -17,10 +17,6 @@
 #include <limits>
 #include <vector>
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
 #if defined(__clang__)
 #pragma clang fp contract(off)
 #elif defined(__GNUC__)
@@ -28,12 +24,13 @@
 #pragma GCC optimize("fp-contract=off")
 #endif
 
+#include "ray_runs.h"
+
 namespace {
 
 constexpr int TREE_DEPTH = 16;
 constexpr int64_t TREE_MAX_VAL = 32768;
 constexpr int64_t KEY_OFFSET = int64_t(1) << 20;  // the semantic layer's packed keys, as octomap_map._pack
-constexpr double BIG = std::numeric_limits<double>::max();
 const float UNKNOWN_VALUE = std::numeric_limits<float>::quiet_NaN();
 
 // OctoMap 1.10's OcTreeDataNode<float> (AbstractOcTreeNode is empty and nothing is virtual).
@@ -176,31 +173,6 @@ struct Crossing {
   float value;  // NaN: unknown
 };
 
-// Walk one ray from O along unit D (voxel units) for entry distances <= tmax, stopping after the first
-// occupied voxel: the stepping of reference.ray_walk and of voxel_kernels.cpp's cast_one.
-template <class Emit>
-inline void walk_ray(Lookup& look, float thr, const double* O, const double* D, double tmax, Emit&& emit) {
-  int64_t cx = int64_t(std::floor(O[0])), cy = int64_t(std::floor(O[1])), cz = int64_t(std::floor(O[2]));
-  const int64_t sx = D[0] > 0.0 ? 1 : (D[0] < 0.0 ? -1 : 0);
-  const int64_t sy = D[1] > 0.0 ? 1 : (D[1] < 0.0 ? -1 : 0);
-  const int64_t sz = D[2] > 0.0 ? 1 : (D[2] < 0.0 ? -1 : 0);
-  double tx = BIG, ty = BIG, tz = BIG, ux = BIG, uy = BIG, uz = BIG;
-  if (sx != 0) tx = ((double(cx) + (sx > 0 ? 1.0 : 0.0)) - O[0]) / D[0], ux = 1.0 / std::fabs(D[0]);
-  if (sy != 0) ty = ((double(cy) + (sy > 0 ? 1.0 : 0.0)) - O[1]) / D[1], uy = 1.0 / std::fabs(D[1]);
-  if (sz != 0) tz = ((double(cz) + (sz > 0 ? 1.0 : 0.0)) - O[2]) / D[2], uz = 1.0 / std::fabs(D[2]);
-  const int64_t cap = int64_t(3.0 * tmax) + 8;  // guards against a non-finite range
-  for (int64_t n = 0; n < cap; ++n) {
-    const float v = look(cx, cy, cz);
-    emit(cx, cy, cz, v);
-    if (v >= thr) break;  // false for NaN
-    const bool a01 = tx < ty, a02 = tx < tz, a12 = ty < tz;
-    const bool mx = a01 && a02, my = !a01 && a12, mz = !mx && !my;
-    if ((mx ? tx : (my ? ty : tz)) > tmax) break;
-    cx += mx ? sx : 0, cy += my ? sy : 0, cz += mz ? sz : 0;
-    tx += mx ? ux : 0.0, ty += my ? uy : 0.0, tz += mz ? uz : 0.0;
-  }
-}
-
 }  // namespace
 
 // Cast rays (origins, unit directions and ranges in voxel units) through the tree. threshold: OctoMap's
@@ -223,69 +195,33 @@ std::vector<torch::Tensor> cast_rays(int64_t root, torch::Tensor origins, torch:
   const int64_t* SK = sem_keys.data_ptr<int64_t>();
   const float* SH = sem_h.data_ptr<float>();
   const float thr = float(threshold);
-  const Node* r = root_of(root);
-  const int nt = R > 256 ? int(std::max<int64_t>(1, threads)) : 1;
-  std::vector<std::vector<Crossing>> bufs(nt);
-  std::vector<int64_t> base(nt + 1, 0);
-  auto offsets = torch::empty({R + 1}, torch::kInt64);
-  int64_t* off = offsets.data_ptr<int64_t>();
-  torch::Tensor centres, state, pocc, probs;
-#pragma omp parallel num_threads(nt)
-  {
-#ifdef _OPENMP
-    const int t = omp_get_thread_num();
-#else
-    const int t = 0;
-#endif
-    std::vector<Crossing>& buf = bufs[t];
-    Lookup look{r};
-#pragma omp for schedule(static)
-    for (int64_t q = 0; q < R; ++q) {
-      const size_t start = buf.size();
-      walk_ray(look, thr, O + 3 * q, D + 3 * q, T[q], [&](int64_t x, int64_t y, int64_t z, float v) {
-        buf.push_back(Crossing{{x, y, z}, v});
-      });
-      off[q + 1] = int64_t(buf.size() - start);
+  // each ray up to its first occupied voxel (a NaN, unknown, is never occupied)
+  auto walk = [look = Lookup{root_of(root)}, thr, O, D, T](int64_t q, std::vector<Crossing>& buf) mutable {
+    ray_runs::walk_voxels(O + 3 * q, D + 3 * q, T[q], [&](int64_t x, int64_t y, int64_t z) {
+      const float v = look(x, y, z);
+      buf.push_back(Crossing{{x, y, z}, v});
+      return v >= thr;
+    });
+  };
+  auto fill = [&](const Crossing& x, int8_t& state, double& p_occ, double* out) {
+    const bool known = !std::isnan(x.value);
+    state = known ? (x.value >= thr ? 1 : 0) : -1;
+    const double p = known ? 1.0 - 1.0 / (1.0 + std::exp(double(x.value))) : 0.5;
+    p_occ = p;
+    out[0] = 1.0 - p;
+    const int64_t row = S ? semantic_row(SK, S, pack_key(x.key[0], x.key[1], x.key[2])) : -1;
+    if (row < 0) {
+      for (int64_t c = 0; c < C; ++c) out[1 + c] = p * (1.0 / double(C));
+      return;
     }
-#pragma omp single
-    {
-      off[0] = 0;
-      for (int64_t q = 0; q < R; ++q) off[q + 1] += off[q];
-      for (int i = 0; i < nt; ++i) base[i + 1] = base[i] + int64_t(bufs[i].size());
-      const int64_t V = base[nt];
-      centres = torch::empty({V, 3}, torch::kFloat64);
-      state = torch::empty({V}, torch::kInt8);
-      pocc = torch::empty({V}, torch::kFloat64);
-      probs = torch::empty({V, K}, torch::kFloat64);
-    }
-    double* cd = centres.data_ptr<double>();
-    int8_t* sd = state.data_ptr<int8_t>();
-    double* pd = pocc.data_ptr<double>();
-    double* qd = probs.data_ptr<double>();
-    for (size_t i = 0; i < buf.size(); ++i) {
-      const Crossing& x = buf[i];
-      const int64_t v = base[t] + int64_t(i);
-      for (int a = 0; a < 3; ++a) cd[3 * v + a] = (double(x.key[a]) + 0.5) * resolution;
-      const bool known = !std::isnan(x.value);
-      sd[v] = known ? (x.value >= thr ? 1 : 0) : -1;
-      const double p = known ? 1.0 - 1.0 / (1.0 + std::exp(double(x.value))) : 0.5;
-      pd[v] = p;
-      double* out = qd + K * v;
-      out[0] = 1.0 - p;
-      const int64_t row = S ? semantic_row(SK, S, pack_key(x.key[0], x.key[1], x.key[2])) : -1;
-      if (row < 0) {
-        for (int64_t c = 0; c < C; ++c) out[1 + c] = p * (1.0 / double(C));
-        continue;
-      }
-      const float* h = SH + C * row;
-      double top = double(h[0]);
-      for (int64_t c = 1; c < C; ++c) top = std::max(top, double(h[c]));
-      double z = 0.0;
-      for (int64_t c = 0; c < C; ++c) z += std::exp(double(h[c]) - top);
-      for (int64_t c = 0; c < C; ++c) out[1 + c] = p * (std::exp(double(h[c]) - top) / z);
-    }
-  }
-  return {offsets, centres, state, pocc, probs};
+    const float* h = SH + C * row;
+    double top = double(h[0]);
+    for (int64_t c = 1; c < C; ++c) top = std::max(top, double(h[c]));
+    double z = 0.0;
+    for (int64_t c = 0; c < C; ++c) z += std::exp(double(h[c]) - top);
+    for (int64_t c = 0; c < C; ++c) out[1 + c] = p * (std::exp(double(h[c]) - top) / z);
+  };
+  return ray_runs::cast_runs<Crossing>(R, K, resolution, threads, walk, fill);
 }
 
 #if defined(__GNUC__) && !defined(__clang__)

@@ -323,7 +323,7 @@ def ray_walk(O, D, t_end: float):
     """Yield the voxel keys a ray from ``O`` along unit ``D`` enters within ``t_end`` (voxel units).
 
     The origin voxel comes first; the caller stops early by leaving the loop. Same stepping as
-    ``cast_one`` in the kernels.
+    ``walk_voxels`` of the kernels' ray_runs.h.
     """
     cur = [math.floor(O[0]), math.floor(O[1]), math.floor(O[2])]
     step, tm, td = [0, 0, 0], [BIG] * 3, [BIG] * 3

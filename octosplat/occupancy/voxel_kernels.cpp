@@ -14,16 +14,14 @@
 #include <memory>
 #include <vector>
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
 #if defined(__clang__)
 #pragma clang fp contract(off)
 #elif defined(__GNUC__)
 #pragma GCC push_options
 #pragma GCC optimize("fp-contract=off")
 #endif
+
+#include "ray_runs.h"
 
 namespace {
 
@@ -700,33 +698,6 @@ inline float occupancy_of(const float* hv, int64_t C) {
   return top + std::log(sum);
 }
 
-// Walk one ray from O along unit D for entry distances <= tmax, stopping after the first occupied voxel.
-template <class Emit>
-inline void cast_one(const Grid& g, const Pool& P, float thr, const double* O, const double* D, double tmax,
-                     Emit&& emit) {
-  int64_t cx = int64_t(std::floor(O[0])), cy = int64_t(std::floor(O[1])), cz = int64_t(std::floor(O[2]));
-  const int64_t sx = D[0] > 0.0 ? 1 : (D[0] < 0.0 ? -1 : 0);
-  const int64_t sy = D[1] > 0.0 ? 1 : (D[1] < 0.0 ? -1 : 0);
-  const int64_t sz = D[2] > 0.0 ? 1 : (D[2] < 0.0 ? -1 : 0);
-  double tx = BIG, ty = BIG, tz = BIG, ux = BIG, uy = BIG, uz = BIG;
-  if (sx != 0) tx = ((double(cx) + (sx > 0 ? 1.0 : 0.0)) - O[0]) / D[0], ux = 1.0 / std::fabs(D[0]);
-  if (sy != 0) ty = ((double(cy) + (sy > 0 ? 1.0 : 0.0)) - O[1]) / D[1], uy = 1.0 / std::fabs(D[1]);
-  if (sz != 0) tz = ((double(cz) + (sz > 0 ? 1.0 : 0.0)) - O[2]) / D[2], uz = 1.0 / std::fabs(D[2]);
-  const int64_t cap = int64_t(3.0 * tmax) + 8;  // guards against a non-finite range
-  for (int64_t n = 0; n < cap; ++n) {
-    const int64_t idx = g.index(cx, cy, cz);
-    const bool known = idx >= 0 && *P.stamp(idx) > 0;
-    const float L = known ? occupancy_of(P.h(idx), P.C) : 0.0f;
-    emit(cx, cy, cz, known ? idx : int64_t(-1), L);
-    if (known && L >= thr) break;
-    const bool a01 = tx < ty, a02 = tx < tz, a12 = ty < tz;
-    const bool mx = a01 && a02, my = !a01 && a12, mz = !mx && !my;
-    if ((mx ? tx : (my ? ty : tz)) > tmax) break;
-    cx += mx ? sx : 0, cy += my ? sy : 0, cz += mz ? sz : 0;
-    tx += mx ? ux : 0.0, ty += my ? uy : 0.0, tz += mz ? uz : 0.0;
-  }
-}
-
 }  // namespace
 
 // One voxel crossed by a ray, as the walk found it.
@@ -751,12 +722,6 @@ std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, 
   const double* D = dirs.data_ptr<double>();
   const double* T = tmax.data_ptr<double>();
   const float thr = float(threshold);
-  const int nt = R > 256 ? int(std::max<int64_t>(1, threads)) : 1;
-  std::vector<std::vector<Crossing>> bufs(nt);
-  std::vector<int64_t> base(nt + 1, 0);
-  auto offsets = torch::empty({R + 1}, torch::kInt64);
-  int64_t* off = offsets.data_ptr<int64_t>();
-  torch::Tensor centres, state, pocc, probs;
   // the prior's distribution, for unknown voxels
   std::vector<double> prior_probs(K);
   {
@@ -765,63 +730,37 @@ std::vector<torch::Tensor> cast_rays(torch::Tensor origins, torch::Tensor dirs, 
     prior_probs[0] = 1.0 / z;
     for (int64_t c = 0; c < C; ++c) prior_probs[1 + c] = std::exp(prior) / z;
   }
-#pragma omp parallel num_threads(nt)
-  {
-#ifdef _OPENMP
-    const int t = omp_get_thread_num();
-#else
-    const int t = 0;
-#endif
-    std::vector<Crossing>& buf = bufs[t];
-#pragma omp for schedule(static)
-    for (int64_t r = 0; r < R; ++r) {
-      const size_t start = buf.size();
-      cast_one(g, P, thr, O + 3 * r, D + 3 * r, T[r], [&](int64_t x, int64_t y, int64_t z, int64_t idx, float L) {
-        buf.push_back(Crossing{{x, y, z}, idx, L});
-      });
-      off[r + 1] = int64_t(buf.size() - start);
+  // each ray up to its first occupied voxel (a voxel never stamped is unknown)
+  auto walk = [&](int64_t r, std::vector<Crossing>& buf) {
+    ray_runs::walk_voxels(O + 3 * r, D + 3 * r, T[r], [&](int64_t x, int64_t y, int64_t z) {
+      const int64_t idx = g.index(x, y, z);
+      const bool known = idx >= 0 && *P.stamp(idx) > 0;
+      const float L = known ? occupancy_of(P.h(idx), P.C) : 0.0f;
+      buf.push_back(Crossing{{x, y, z}, known ? idx : int64_t(-1), L});
+      return known && L >= thr;
+    });
+  };
+  auto fill = [&](const Crossing& x, int8_t& state, double& p_occ, double* q) {
+    if (x.idx < 0) {
+      state = -1;
+      p_occ = 0.5;
+      for (int64_t k = 0; k < K; ++k) q[k] = prior_probs[k];
+      return;
     }
-#pragma omp single
-    {
-      off[0] = 0;
-      for (int64_t r = 0; r < R; ++r) off[r + 1] += off[r];
-      for (int i = 0; i < nt; ++i) base[i + 1] = base[i] + int64_t(bufs[i].size());
-      const int64_t V = base[nt];
-      centres = torch::empty({V, 3}, torch::kFloat64);
-      state = torch::empty({V}, torch::kInt8);
-      pocc = torch::empty({V}, torch::kFloat64);
-      probs = torch::empty({V, K}, torch::kFloat64);
+    state = x.L >= thr ? 1 : 0;
+    const float* hv = P.h(x.idx);
+    double top = 0.0;
+    for (int64_t c = 0; c < C; ++c) top = std::max(top, double(hv[c]));
+    double z = std::exp(-top);
+    q[0] = z;
+    for (int64_t c = 0; c < C; ++c) {
+      q[1 + c] = std::exp(double(hv[c]) - top);
+      z += q[1 + c];
     }
-    double* cd = centres.data_ptr<double>();
-    int8_t* sd = state.data_ptr<int8_t>();
-    double* pd = pocc.data_ptr<double>();
-    double* qd = probs.data_ptr<double>();
-    for (size_t i = 0; i < buf.size(); ++i) {
-      const Crossing& x = buf[i];
-      const int64_t v = base[t] + int64_t(i);
-      for (int a = 0; a < 3; ++a) cd[3 * v + a] = (double(x.key[a]) + 0.5) * resolution;
-      double* q = qd + K * v;
-      if (x.idx < 0) {
-        sd[v] = -1;
-        pd[v] = 0.5;
-        for (int64_t k = 0; k < K; ++k) q[k] = prior_probs[k];
-        continue;
-      }
-      sd[v] = x.L >= thr ? 1 : 0;
-      const float* hv = P.h(x.idx);
-      double top = 0.0;
-      for (int64_t c = 0; c < C; ++c) top = std::max(top, double(hv[c]));
-      double z = std::exp(-top);
-      q[0] = z;
-      for (int64_t c = 0; c < C; ++c) {
-        q[1 + c] = std::exp(double(hv[c]) - top);
-        z += q[1 + c];
-      }
-      for (int64_t k = 0; k < K; ++k) q[k] /= z;
-      pd[v] = 1.0 - q[0];
-    }
-  }
-  return {offsets, centres, state, pocc, probs};
+    for (int64_t k = 0; k < K; ++k) q[k] /= z;
+    p_occ = 1.0 - q[0];
+  };
+  return ray_runs::cast_runs<Crossing>(R, K, resolution, threads, walk, fill);
 }
 
 // UNKNOWN / FREE / OCCUPIED (-1 / 0 / 1) of pool voxels: those listed in idx (int64, -1: unknown), or the
