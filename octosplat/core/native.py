@@ -2,8 +2,8 @@
 
 Kernels are compiled with the machine's C++ compiler through ``torch.utils.cpp_extension``
 (ninja), once per source version, into a cache folder; later processes load the cached
-library. ``octosplat doctor --build`` compiles them ahead of time. This module only builds;
-callers keep a pure-PyTorch reference to fall back to when a build is impossible.
+library. ``octosplat doctor --build`` compiles them ahead of time. This module only builds and
+picks; callers keep a pure-PyTorch reference to fall back to when a build is impossible.
 """
 
 from __future__ import annotations
@@ -15,15 +15,18 @@ import os
 import platform
 import sys
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 log = logging.getLogger(__name__)
 
 _LOCK = threading.Lock()
 _LOADED: dict[str, Any] = {}
 _FAILED: dict[str, str] = {}
+_FELL_BACK: set[str] = set()
+NativeT = TypeVar("NativeT")
+ReferenceT = TypeVar("ReferenceT")
 
 
 def cache_root() -> Path:
@@ -89,6 +92,30 @@ def load_extension(
             raise RuntimeError(msg) from e
         _LOADED[name] = module
         return module
+
+
+def native_or_reference(
+    kind: str,
+    native_backend: Callable[[], NativeT],
+    reference_backend: Callable[[], ReferenceT],
+    fallback_warning: str,
+    logger: logging.Logger = log,
+) -> NativeT | ReferenceT:
+    """``reference_backend()`` when ``kind`` is ``"reference"``, else ``native_backend()``.
+
+    A native backend that raises RuntimeError (its kernel cannot be built, or fails a check) is
+    replaced by the reference, with ``"<fallback_warning>: <error>"`` logged on ``logger`` the
+    first time that warning comes up in the process.
+    """
+    if kind == "reference":
+        return reference_backend()
+    try:
+        return native_backend()
+    except RuntimeError as e:
+        if fallback_warning not in _FELL_BACK:
+            logger.warning("%s: %s", fallback_warning, e)
+            _FELL_BACK.add(fallback_warning)
+        return reference_backend()
 
 
 @contextlib.contextmanager

@@ -224,17 +224,12 @@ class ReferenceKernels:
         return frontier_mask(states)
 
 
-_WARNED: set[str] = set()
-
-
 def get_kernels(kind: str = "native", threads: int = 0) -> NativeKernels | ReferenceKernels:
     """The backend named ``kind`` (``"native"`` or ``"reference"``); native falls back with a warning."""
-    if kind == "reference":
-        return ReferenceKernels()
-    try:
-        return NativeKernels(threads)
-    except RuntimeError as e:
-        if "native" not in _WARNED:
-            log.warning("voxel kernels unavailable, using the slow Python reference: %s", e)
-            _WARNED.add("native")
-        return ReferenceKernels()
+    return native.native_or_reference(
+        kind,
+        lambda: NativeKernels(threads),
+        ReferenceKernels,
+        "voxel kernels unavailable, using the slow Python reference",
+        log,
+    )

@@ -259,17 +259,12 @@ def _check_layout(backend: NativeOctree) -> None:
         raise RuntimeError("the octree kernels read OctoMap's nodes differently from pyoctomap's search")
 
 
-_WARNED: set[str] = set()
-
-
 def get_octree_access(kind: str = "native", threads: int = 0) -> NativeOctree | ReferenceOctree:
     """The backend named ``kind`` (``"native"`` or ``"reference"``); native falls back with a warning."""
-    if kind == "reference":
-        return ReferenceOctree()
-    try:
-        return NativeOctree(threads)
-    except RuntimeError as e:
-        if "native" not in _WARNED:
-            log.warning("octree kernels unavailable, using the slow pyoctomap reference: %s", e)
-            _WARNED.add("native")
-        return ReferenceOctree()
+    return native.native_or_reference(
+        kind,
+        lambda: NativeOctree(threads),
+        ReferenceOctree,
+        "octree kernels unavailable, using the slow pyoctomap reference",
+        log,
+    )
