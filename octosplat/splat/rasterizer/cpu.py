@@ -43,6 +43,12 @@ def band_height(height: int) -> int:
     return max(8, min(32, height // 16))
 
 
+#: Skip the geometry of Gaussians whose screen box certainly misses the image (a bound from the
+#: centre and the largest scale, checked before the exact test). The image, the radii, the depths
+#: and every gradient are the same either way; only the projected centre and conic of a culled
+#: Gaussian, which nothing reads, are then left at zero.
+PRE_CULL: bool = True
+
 #: The constants in the order the kernel expects them.
 KERNEL_CONSTANTS: list[float] = [
     C.EPS2D,
@@ -125,7 +131,7 @@ class _Project(torch.autograd.Function):
     ) -> tuple[Tensor, ...]:
         q = quats if quats is not None else means.new_empty(0)
         means2d, conics, depths, radii, invalid = kernel().project_forward(
-            means, scales, q, opacities, viewmat, K, width, height, near, far, KERNEL_CONSTANTS
+            means, scales, q, opacities, viewmat, K, width, height, near, far, KERNEL_CONSTANTS, PRE_CULL
         )
         ctx.save_for_backward(means, scales, q, viewmat, K, radii, conics)
         ctx.has_quats = quats is not None

@@ -22,6 +22,7 @@ struct Camera {
   double t[3];
   double fx, fy, cx, cy;
   double lim_xp, lim_xn, lim_yp, lim_yn;  // clamp of x/z, y/z for the Jacobian
+  double norm_x, norm_y, norm_z;          // Euclidean norms of the rows of W
 };
 
 Camera make_camera(const at::Tensor& viewmat, const at::Tensor& K, int64_t width, int64_t height,
@@ -44,6 +45,11 @@ Camera make_camera(const at::Tensor& viewmat, const at::Tensor& K, int64_t width
   cam.lim_xn = cam.cx / cam.fx + fov_margin * tan_x;
   cam.lim_yp = (height - cam.cy) / cam.fy + fov_margin * tan_y;
   cam.lim_yn = cam.cy / cam.fy + fov_margin * tan_y;
+  auto row_norm = [&cam](int r) {
+    return std::sqrt(cam.W[3 * r] * cam.W[3 * r] + cam.W[3 * r + 1] * cam.W[3 * r + 1] +
+                     cam.W[3 * r + 2] * cam.W[3 * r + 2]);
+  };
+  cam.norm_x = row_norm(0), cam.norm_y = row_norm(1), cam.norm_z = row_norm(2);
   return cam;
 }
 
@@ -109,6 +115,34 @@ inline void compute_geometry(const float* m, const float* s, const float* q, con
   }
 }
 
+// Whether the screen box of a Gaussian certainly misses the image, decided from its centre and
+// largest scale before its geometry is computed. With T = J W R, row 0 of T is
+// j00 (W R)_0 + j02 (W R)_2, so |T_0| <= |j00| |W_0| + |j02| |W_2| (R is a rotation) and
+// cov2d_xx <= s_max^2 |T_0|^2; likewise for y. The box half width ceil(extent sqrt(cov2d_xx +
+// eps)) is then at most B = cap sqrt(s_max^2 |T_0|^2 + eps) + 1, and the box misses the image
+// when the centre lies more than B outside it on some side (compared squared: no sqrt). The
+// margins are far above double rounding, so a "yes" implies the exact test's: only time changes.
+inline bool box_misses_image(const float* m, const float* s, double z, const Camera& cam, int64_t width,
+                             int64_t height, const Constants& k) {
+  const double x = cam.W[0] * m[0] + cam.W[1] * m[1] + cam.W[2] * m[2] + cam.t[0];
+  const double y = cam.W[3] * m[0] + cam.W[4] * m[1] + cam.W[5] * m[2] + cam.t[1];
+  const double rz = 1.0 / z, ux = x * rz, uy = y * rz;
+  const double mx = cam.fx * ux + cam.cx, my = cam.fy * uy + cam.cy;
+  const double smax = std::max(std::max(double(s[0]), double(s[1])), double(s[2]));
+  const double cux = std::fabs(std::min(cam.lim_xp, std::max(-cam.lim_xn, ux)));
+  const double cuy = std::fabs(std::min(cam.lim_yp, std::max(-cam.lim_yn, uy)));
+  const double tx = smax * cam.fx * rz * (cam.norm_x + cux * cam.norm_z);
+  const double ty = smax * cam.fy * rz * (cam.norm_y + cuy * cam.norm_z);
+  const double cap2 = double(k.extent_cap) * k.extent_cap * (1.0 + 1e-6);
+  // Distance of the centre beyond the image on its farthest side, less the box's "+ 1" and a
+  // margin for rounding, px; the box misses the image when cap sqrt(t^2 + eps) is below it.
+  const double out_x = std::max(-mx, mx - width) - 1.0 - 1e-6 * (1.0 + std::fabs(mx));
+  const double out_y = std::max(-my, my - height) - 1.0 - 1e-6 * (1.0 + std::fabs(my));
+  const bool miss_x = out_x > 0.0 && cap2 * (tx * tx + k.eps2d) < out_x * out_x;
+  const bool miss_y = out_y > 0.0 && cap2 * (ty * ty + k.eps2d) < out_y * out_y;
+  return miss_x || miss_y;
+}
+
 bool finite_params(const float* m, const float* s, const float* q, float o) {
   bool ok = std::isfinite(m[0]) && std::isfinite(m[1]) && std::isfinite(m[2]) && std::isfinite(s[0]) &&
             std::isfinite(s[1]) && std::isfinite(s[2]) && std::isfinite(o);
@@ -126,7 +160,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
                                            const at::Tensor& quats, const at::Tensor& opacities,
                                            const at::Tensor& viewmat, const at::Tensor& K,
                                            int64_t width, int64_t height, double near, double far,
-                                           const std::vector<double>& constants) {
+                                           const std::vector<double>& constants, bool pre_cull) {
   const Constants k = unpack_constants(constants);
   const int64_t n = means.size(0);
   const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
@@ -161,6 +195,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
     double z = cam.W[6] * m[0] + cam.W[7] * m[1] + cam.W[8] * m[2] + cam.t[2];
     pd[i] = static_cast<float>(z);
     if (!(z >= near && z <= far)) continue;
+    if (pre_cull && box_misses_image(m, s, z, cam, width, height, k)) continue;
     Geometry g;
     compute_geometry(m, s, q, cam, g);
     const double a = g.cov2d[0] + k.eps2d, b = g.cov2d[1], c = g.cov2d[2] + k.eps2d;

@@ -82,7 +82,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
                                            const at::Tensor& quats, const at::Tensor& opacities,
                                            const at::Tensor& viewmat, const at::Tensor& K,
                                            int64_t width, int64_t height, double near, double far,
-                                           const std::vector<double>& constants);
+                                           const std::vector<double>& constants, bool pre_cull);
 
 std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tensor& scales,
                                             const at::Tensor& quats, const at::Tensor& viewmat,
