@@ -59,6 +59,30 @@ def _check_pair(pred: Tensor, target: Tensor) -> tuple[Tensor, Tensor]:
     return pred, target
 
 
+class _MeanOfThree(torch.autograd.Function):
+    """Mean over the last dimension of size 3, as ``torch.mean`` computes it on the CPU
+    (``((0 + x0) + x1) + x2) / 3``) without its reduction kernel, which is slow for three
+    channels; the backward is ``mean``'s: ``grad / 3`` to each channel."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor) -> Tensor:
+        ctx.shape = x.shape
+        # The closing + 0 turns the -0 of three -0 into the +0 that a sum starting at 0 gives.
+        return (x[..., 0] + x[..., 1]).add_(x[..., 2]).div_(3).add_(0.0)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> Tensor:
+        return (grad / 3).unsqueeze(-1).expand(ctx.shape)
+
+
+def _channel_mean(x: Tensor) -> Tensor:
+    """[H, W] mean over the channels of ``x`` [H, W, C] (same values and gradient as
+    ``x.mean(-1)``)."""
+    if x.shape[-1] == 3 and x.device.type == "cpu":
+        return _MeanOfThree.apply(x)
+    return x.mean(-1)
+
+
 def _reduce(per_pixel: Tensor, mask: Tensor | None, pixel_weight: Tensor | None) -> Tensor:
     """Mean of ``per_pixel`` [H, W] over ``mask`` (all pixels if None), weighted by ``pixel_weight``.
 
@@ -93,7 +117,7 @@ def l1(
         Scalar tensor.
     """
     pred, target = _check_pair(pred, target)
-    return _reduce((pred - target).abs().mean(-1), mask, pixel_weight)
+    return _reduce(_channel_mean((pred - target).abs()), mask, pixel_weight)
 
 
 @functools.lru_cache(maxsize=8)
@@ -245,7 +269,7 @@ def ssim_map(pred: Tensor, target: Tensor, backend: str = "auto") -> Tensor:
 def ssim(pred: Tensor, target: Tensor, mask: Tensor | None = None, backend: str = "auto") -> Tensor:
     """Mean SSIM of two images [H, W, C]; with ``mask`` [H, W] both images are masked first and
     the SSIM map is averaged over the masked pixels."""
-    return _reduce(_masked_ssim_map(pred, target, mask, backend).mean(-1), mask, None)
+    return _reduce(_channel_mean(_masked_ssim_map(pred, target, mask, backend)), mask, None)
 
 
 def dssim(
@@ -256,7 +280,7 @@ def dssim(
     backend: str = "auto",
 ) -> Tensor:
     """Structural dissimilarity ``1 - SSIM``, masked and weighted like :func:`l1`."""
-    return _reduce(1.0 - _masked_ssim_map(pred, target, mask, backend).mean(-1), mask, pixel_weight)
+    return _reduce(1.0 - _channel_mean(_masked_ssim_map(pred, target, mask, backend)), mask, pixel_weight)
 
 
 def photometric(
@@ -281,5 +305,5 @@ def photometric(
 def psnr(pred: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
     """Peak signal-to-noise ratio in dB for images in [0, 1], over ``mask`` (all pixels if None)."""
     pred, target = _check_pair(pred, target)
-    mse = _reduce(((pred - target) ** 2).mean(-1), mask, None)
+    mse = _reduce(_channel_mean((pred - target) ** 2), mask, None)
     return -10.0 * torch.log10(mse.clamp(min=1e-12))

@@ -162,3 +162,28 @@ def test_shape_mismatch_is_an_error() -> None:
 def test_psnr_of_a_known_error() -> None:
     x = torch.zeros(8, 8, 3)
     assert float(losses.psnr(x + 0.1, x)) == pytest.approx(-10 * math.log10(0.01), rel=1e-5)
+
+
+def _same_bits(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """Equal values, NaN where the other is NaN, and the same sign of every zero."""
+    same = (a == b) | (a.isnan() & b.isnan())
+    return bool(same.all()) and torch.equal(torch.signbit(a), torch.signbit(b))
+
+
+@pytest.mark.parametrize("shape", [(36, 48, 3), (7, 5, 3), (9, 11, 1), (6, 4, 6)])
+def test_channel_mean_is_torch_mean_bit_for_bit(shape) -> None:
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(shape, generator=g) * torch.logspace(-7, 3, shape[1])[None, :, None]
+    x[0, 0] = -0.0
+    x[0, 1, 0] = float("inf")
+    x[1, 1, -1] = float("nan")
+    x.requires_grad_(True)
+    grad = torch.randn(shape[:2], generator=g)
+    grad[0, 2] = -0.0
+    expected = x.mean(-1)
+    (expected_grad,) = torch.autograd.grad(expected, x, grad)
+    got = losses._channel_mean(x)
+    (got_grad,) = torch.autograd.grad(got, x, grad)
+    assert got.shape == expected.shape
+    assert _same_bits(got, expected)
+    assert _same_bits(got_grad, expected_grad)
