@@ -164,6 +164,27 @@ def test_identity_quaternions_equal_no_quaternions():
         torch.testing.assert_close(ga[k], gb[k], atol=1e-5 * float(gb[k].abs().max()), rtol=1e-4)
 
 
+@pytest.mark.parametrize("backend", ["cpu", "reference"])
+def test_isotropic_scales_render_as_their_expansion_bit_for_bit(backend):
+    # [N, 1] scales (one per Gaussian) against the same values expanded to [N, 3]: the images
+    # and every gradient are identical, the scale's gradient being the sum of the three axes'.
+    scene = random_scene(400, 4, 40, 30, anisotropic=False, seed=19, dtype=torch.float32, spread=1.6)
+    runs = []
+    for isotropic in (False, True):
+        sigma = scene["scales"][:, :1].clone().requires_grad_(True)
+        scales = sigma if isotropic else sigma.expand(-1, 3)
+        view, grads = render_with_grads(
+            rasterize, {**scene, "scales": scales}, ("means", "opacities", "features"), IMAGES, backend
+        )
+        runs.append((view, {**grads, "scales": sigma.grad}))
+    (a, ga), (b, gb) = runs
+    for name in IMAGES:
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    assert float(ga["scales"].abs().sum()) > 0.0
+    for name in ga:
+        assert torch.equal(ga[name], gb[name]), name
+
+
 def test_means2d_gradient_for_densification():
     scene = random_scene(150, 3, 32, 24, seed=17)
     grads = {}

@@ -157,8 +157,9 @@ def rasterize(
 
     Args:
         means: [N, 3] centres in world coordinates, metres.
-        scales: [N, 3] standard deviations along the Gaussian's axes, metres (isotropic callers
-            may pass [N, 1]; it is expanded).
+        scales: [N, 3] standard deviations along the Gaussian's axes, metres; isotropic callers
+            pass [N, 1], one for the three axes (cheaper than an expanded [N, 3]: no copy and
+            no sum of the three axes' gradients outside the kernel).
         quats: [N, 4] rotations as wxyz quaternions (need not be normalised), or None for
             axis-aligned Gaussians (identity rotation; the natural choice for isotropic ones).
         opacities: [N] (or [N, 1]) opacities in (0, 1), after the sigmoid.

@@ -58,7 +58,7 @@ def rasterize_gsplat(inp: RasterInputs) -> RasterOutput:
     renders, alphas, meta = gsplat.rasterization(
         means=means,
         quats=quats,
-        scales=inp.scales.float(),
+        scales=inp.scales.float().expand(n, 3).contiguous(),
         opacities=inp.opacities.float(),
         colors=inp.features.float(),
         viewmats=inp.viewmat.float()[None],

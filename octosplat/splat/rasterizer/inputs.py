@@ -25,7 +25,9 @@ class RasterInputs:
 
     Attributes:
         means: [N, 3] world positions, metres.
-        scales: [N, 3] standard deviations, metres (an [N, 1] input is expanded).
+        scales: [N, 3] standard deviations, metres, or [N, 1] for isotropic Gaussians (one
+            standard deviation for the three axes; kept as given, so that a backend can use it
+            as it is).
         quats: [N, 4] wxyz rotations, or None for axis-aligned (identity) Gaussians.
         opacities: [N] opacities (an [N, 1] input is flattened).
         features: [N, D] per-Gaussian channels.
@@ -159,8 +161,6 @@ def validate_inputs(
         raise ValidationError("backend", backend, f"one of {list(BACKENDS)}")
     means, n = check_means(means)
     scales = check_rows("scales", scales, n, (1, 3))
-    if scales.shape[1] == 1:
-        scales = scales.expand(n, 3)
     if quats is not None:
         quats = check_rows("quats", quats, n, (4,))
     opacities = check_opacities(opacities, n)

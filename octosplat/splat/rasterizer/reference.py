@@ -54,8 +54,9 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
 
 def project(inp: RasterInputs) -> Projection:
     """EWA projection of the Gaussians in ``inp`` (gsplat's pinhole model and culling rules)."""
-    means, scales, quats, opac = inp.means, inp.scales, inp.quats, inp.opacities
+    means, quats, opac = inp.means, inp.quats, inp.opacities
     n = means.shape[0]
+    scales = inp.scales.expand(n, 3)
     finite = torch.isfinite(means).all(-1) & torch.isfinite(scales).all(-1) & torch.isfinite(opac)
     if quats is not None:
         finite &= torch.isfinite(quats).all(-1) & (quats.detach().square().sum(-1) > 1e-24)

@@ -289,7 +289,7 @@ class GS3LAMBackbone(GaussianBackbone):
         k = camera.intrinsics
         out = rasterize(
             s["means"],
-            torch.exp(s["log_scales"]).expand(-1, 3),
+            torch.exp(s["log_scales"]),
             None,
             torch.sigmoid(s["logit_opacities"]),
             torch.cat([s["colors"], s["features"]], dim=1),

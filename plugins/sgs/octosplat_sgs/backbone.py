@@ -95,7 +95,7 @@ class SGSBackbone(ColorSemantics, GaussianBackbone):
         k = camera.intrinsics
         out = rasterize(
             s["means"],
-            torch.exp(s["log_scales"]).expand(-1, 3),
+            torch.exp(s["log_scales"]),
             None,
             torch.sigmoid(s["logit_opacities"]),
             torch.cat([s["colors"], s["semantics"]], dim=1),

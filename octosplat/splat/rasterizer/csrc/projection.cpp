@@ -143,6 +143,16 @@ inline bool box_misses_image(const float* m, const float* s, double z, const Cam
   return miss_x || miss_y;
 }
 
+// The three axis scales of Gaussian i from [N, ns] scales: its own (ns = 3), or one shared by
+// the three axes (ns = 1, isotropic).
+inline void scales_of(const float* ps, int64_t ns, int64_t i, float* s) {
+  if (ns == 3) {
+    s[0] = ps[3 * i], s[1] = ps[3 * i + 1], s[2] = ps[3 * i + 2];
+  } else {
+    s[0] = s[1] = s[2] = ps[i];
+  }
+}
+
 bool finite_params(const float* m, const float* s, const float* q, float o) {
   bool ok = std::isfinite(m[0]) && std::isfinite(m[1]) && std::isfinite(m[2]) && std::isfinite(s[0]) &&
             std::isfinite(s[1]) && std::isfinite(s[2]) && std::isfinite(o);
@@ -162,7 +172,7 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
                                            int64_t width, int64_t height, double near, double far,
                                            const std::vector<double>& constants, bool pre_cull) {
   const Constants k = unpack_constants(constants);
-  const int64_t n = means.size(0);
+  const int64_t n = means.size(0), ns = scales.size(1);  // ns: 3, or 1 for isotropic Gaussians
   const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
   auto fopts = means.options().dtype(at::kFloat);
@@ -185,7 +195,8 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
 #pragma omp parallel for schedule(static) if (n >= kParallelMin)
   for (int64_t i = 0; i < n; ++i) {
     const float* m = pm + 3 * i;
-    const float* s = ps + 3 * i;
+    float s[3];
+    scales_of(ps, ns, i, s);
     const float* q = has_q ? pq + 4 * i : nullptr;
     const double o = po[i];
     if (!finite_params(m, s, q, po[i])) {
@@ -226,11 +237,11 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
                                             const at::Tensor& v_depths,
                                             const std::vector<double>& constants) {
   const Constants k = unpack_constants(constants);
-  const int64_t n = means.size(0);
+  const int64_t n = means.size(0), ns = scales.size(1);
   const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
   auto v_means = at::zeros({n, 3}, means.options());
-  auto v_scales = at::zeros({n, 3}, means.options());
+  auto v_scales = at::zeros({n, ns}, means.options());
   auto v_quats = has_q ? at::zeros({n, 4}, means.options()) : at::Tensor();
   const float* pm = means.data_ptr<float>();
   const float* ps = scales.data_ptr<float>();
@@ -247,8 +258,10 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
   for (int64_t i = 0; i < n; ++i) {
     if (pr[2 * i] <= 0) continue;
     const float* q = has_q ? pq + 4 * i : nullptr;
+    float s[3];
+    scales_of(ps, ns, i, s);
     Geometry g;
-    compute_geometry(pm + 3 * i, ps + 3 * i, q, cam, g);
+    compute_geometry(pm + 3 * i, s, q, cam, g);
     const double x = g.mc[0], y = g.mc[1], z = g.mc[2];
     const double rz = 1.0 / z, rz2 = rz * rz, rz3 = rz2 * rz;
     // conic = inverse(cov2d + eps I); v_cov2d = -C G C with G the symmetric matrix gradient.
@@ -266,11 +279,21 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
     vmc[2] += pvd[i];
     // cov2d = T S^2 T^T: v_T = 2 V T S^2, v_s = 2 s diag(T^T V T)
     double vT[6];
+    float vs[3];
     for (int cc = 0; cc < 3; ++cc) {
       const double t0 = g.T[cc], t1 = g.T[3 + cc];
       vT[cc] = 2.0 * g.s2[cc] * (V00 * t0 + V01 * t1);
       vT[3 + cc] = 2.0 * g.s2[cc] * (V01 * t0 + V11 * t1);
-      gs[3 * i + cc] = static_cast<float>(2.0 * ps[3 * i + cc] * (V00 * t0 * t0 + 2.0 * V01 * t0 * t1 + V11 * t1 * t1));
+      vs[cc] = static_cast<float>(2.0 * s[cc] * (V00 * t0 * t0 + 2.0 * V01 * t0 * t1 + V11 * t1 * t1));
+    }
+    if (ns == 3) {
+      for (int cc = 0; cc < 3; ++cc) gs[3 * i + cc] = vs[cc];
+    } else {
+      // The three axes share the scale: their gradients sum in float, from 0 and in axis order,
+      // as torch sums the gradient of an expanded [N, 1] scale.
+      float sum = 0.0f;
+      for (int cc = 0; cc < 3; ++cc) sum += vs[cc];
+      gs[i] = sum;
     }
     // T = J WR: rows T0 = j00 WR0 + j02 WR2, T1 = j11 WR1 + j12 WR2
     const double* WR = g.WR;
