@@ -226,10 +226,10 @@ def rasterize_cpu(inp: RasterInputs) -> RasterOutput:
     feats, depth, alpha = _Composite.apply(
         means2d, conics, depths, opacities, as_f32(inp.features), radii, inp.width, inp.height
     )
-    r = radii.amax(dim=-1) if radii.numel() else radii.new_zeros(0)
+    r = torch.maximum(radii[:, 0], radii[:, 1])  # per-axis radii >= 0; faster than amax over 2
     meta = {
         "radii": r,
-        "num_visible": int((r > 0).sum()),
+        "num_visible": int(torch.count_nonzero(r)),
         "num_invalid": count_invalid(invalid, inp),
         "means2d": means2d,
         "depths": depths,
