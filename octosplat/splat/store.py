@@ -30,6 +30,17 @@ from octosplat.splat.finite import all_finite
 log = logging.getLogger(__name__)
 
 
+def _row_peak(a: Tensor) -> Tensor:
+    """[N] ``a.amax(dim=1)`` of [N, K] ``a`` (NaN propagates alike); for a few columns as an
+    element-wise maximum of the columns, which is faster than the reduction kernel."""
+    if a.shape[1] > 4:
+        return a.amax(dim=1)
+    peak = a[:, 0]
+    for j in range(1, a.shape[1]):
+        peak = torch.maximum(peak, a[:, j])
+    return peak
+
+
 @dataclass(frozen=True)
 class FieldSpec:
     """Declaration of one per-Gaussian field.
@@ -193,10 +204,11 @@ class GaussianStore:
         if grad is None or grad.numel() == 0:
             return self._eps
         g = grad.detach().reshape(len(grad), -1)
-        active = g.abs().amax(dim=1) > 0
+        active = _row_peak(g.abs()) > 0
         if not bool(active.any()):
             return self._eps
-        return max(float(g[active].square().mean().sqrt()), self._eps)
+        rows = g.index_select(0, torch.nonzero(active).squeeze(1))  # g[active], faster
+        return max(float(rows.square().mean().sqrt()), self._eps)
 
     def nbytes(self) -> dict[str, int]:
         """Bytes held by the field values and by the Adam state."""

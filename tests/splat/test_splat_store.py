@@ -225,3 +225,19 @@ def test_evidence_steps_scale_a_weak_gradient_down_where_adam_would_not() -> Non
     assert adam[2] == 0.0 and evidence[2] == 0.0
     assert 0.03 < float(evidence[0]) < 0.1
     assert float(evidence[1]) < 0.05 * float(evidence[0])  # in proportion to its evidence
+
+
+@pytest.mark.parametrize("cols", [1, 3, 6])
+def test_evidence_epsilon_is_the_rms_of_the_nonzero_gradient_rows(cols) -> None:
+    store = GaussianStore({"semantics": FieldSpec((cols,), lr=0.1)})
+    store.add({"semantics": torch.zeros(500, cols)})
+    g = torch.Generator().manual_seed(cols)
+    grad = torch.randn(500, cols, generator=g) * (torch.rand(500, 1, generator=g) < 0.3)
+    grad[7, 0] = 1e-30  # a row with one tiny entry counts
+    grad[9, 0] = 2.0
+    grad[9, -1] = float("nan")  # a row with NaN does not (its largest magnitude is NaN)
+    store["semantics"].grad = grad
+    active = grad.abs().amax(dim=1) > 0
+    expected = max(float(grad[active].square().mean().sqrt()), 1e-15)
+    assert store._evidence_eps("semantics") == expected
+    assert bool(active[7]) and not bool(active[9])
