@@ -55,7 +55,10 @@ def live(tmp_path_factory):
     out = tmp_path_factory.mktemp("view") / "run"
     port = free_port()
     viewer = MapViewer(port=port)
-    browser = Browser(viewer.url)  # it connects while the run builds its components
+    browser = Browser(viewer.url)
+    # Mapping the smoke mission can take less time than Chromium takes to start on a loaded
+    # machine; the run starts once the page is connected, so every viewpoint is drawn to it.
+    assert _wait(viewer.clients, 90), "no browser connected to the viewer"
     observer = ViewerObserver(viewer)
     seen = []
 
