@@ -118,6 +118,35 @@ def native_or_reference(
         return reference_backend()
 
 
+class OptionalKernel:
+    """A compiled kernel with a slower pure-Python path beside it: built on first use, or None
+    where it cannot be built (the reason kept in :attr:`error` and logged once as
+    ``"<unavailable>: <error>"``). Registers its build with ``octosplat doctor``."""
+
+    def __init__(
+        self, name: str, sources: list[Path], unavailable: str, logger: logging.Logger = log
+    ) -> None:
+        self.name, self.sources, self.unavailable, self.logger = name, sources, unavailable, logger
+        self.error = ""
+        self._loaded: list[Any] = []
+        register_kernel(name, self.build)
+
+    def build(self) -> Any:
+        """Compile (or load from the cache) the kernel; raises RuntimeError when it cannot."""
+        return load_extension(self.name, self.sources)
+
+    def get(self) -> Any | None:
+        """The loaded kernel, or None when it cannot be built."""
+        if not self._loaded:
+            try:
+                self._loaded.append(self.build())
+            except RuntimeError as e:
+                self.logger.warning("%s: %s", self.unavailable, e)
+                self.error = str(e)
+                self._loaded.append(None)
+        return self._loaded[0]
+
+
 @contextlib.contextmanager
 def _build_lock(build_dir: Path) -> Iterator[None]:
     """Hold an OS file lock on ``build_dir`` while torch builds or loads the kernel there.

@@ -21,33 +21,24 @@ log = logging.getLogger(__name__)
 
 KERNEL_NAME = "sim_raster"
 KERNEL_SOURCES = [Path(__file__).parent / "raster_kernel.cpp"]
-_KERNEL: list = []
-_KERNEL_ERROR: list[str] = [""]
+_KERNEL = native.OptionalKernel(
+    KERNEL_NAME, KERNEL_SOURCES, "simulator rasterisation kernel unavailable, ray casting instead", log
+)
 
 
 def build_native():
     """Compile (or load from the cache) the simulator's rasterisation kernel."""
-    return native.load_extension(KERNEL_NAME, KERNEL_SOURCES)
-
-
-native.register_kernel(KERNEL_NAME, build_native)
+    return _KERNEL.build()
 
 
 def kernel():
     """The compiled rasterisation kernel, or None when it cannot be built (logged once)."""
-    if not _KERNEL:
-        try:
-            _KERNEL.append(build_native())
-        except RuntimeError as e:
-            log.warning("simulator rasterisation kernel unavailable, ray casting instead: %s", e)
-            _KERNEL_ERROR[0] = str(e)
-            _KERNEL.append(None)
-    return _KERNEL[0]
+    return _KERNEL.get()
 
 
 def kernel_error() -> str:
     """Why the kernel did not build ('' when it did or was not tried)."""
-    return _KERNEL_ERROR[0]
+    return _KERNEL.error
 
 
 BLOCK = 64
@@ -70,7 +61,7 @@ class Rasterizer:
     def __init__(self, vertices: np.ndarray, triangles: np.ndarray, threads: int = 0) -> None:
         self._kernel = kernel()
         if self._kernel is None:
-            raise RuntimeError(f"the simulator's rasterisation kernel is unavailable: {_KERNEL_ERROR[0]}")
+            raise RuntimeError(f"the simulator's rasterisation kernel is unavailable: {_KERNEL.error}")
         self.threads = int(threads)
         self._triangles = torch.from_numpy(np.ascontiguousarray(triangles, np.int32))
         self.set_vertices(vertices)

@@ -464,16 +464,14 @@ def shade_reference(
 
 KERNEL_NAME = "sim_shade"
 KERNEL_SOURCES = [Path(__file__).parent / "shade_kernel.cpp"]
-_KERNEL: list = []
-_KERNEL_ERROR: list[str] = [""]
+_KERNEL = native.OptionalKernel(
+    KERNEL_NAME, KERNEL_SOURCES, "simulator shading kernel unavailable, using the numpy path", log
+)
 
 
 def build_native():
     """Compile (or load from the cache) the simulator's shading kernel."""
-    return native.load_extension(KERNEL_NAME, KERNEL_SOURCES)
-
-
-native.register_kernel(KERNEL_NAME, build_native)
+    return _KERNEL.build()
 
 
 def _pick_kernel(native: bool | None):
@@ -482,17 +480,10 @@ def _pick_kernel(native: bool | None):
         return None
     kernel = _kernel()
     if native and kernel is None:
-        raise RuntimeError(f"the simulator's shading kernel is unavailable: {_KERNEL_ERROR[0]}")
+        raise RuntimeError(f"the simulator's shading kernel is unavailable: {_KERNEL.error}")
     return kernel
 
 
 def _kernel():
     """The compiled shading kernel, or None when it cannot be built (logged once)."""
-    if not _KERNEL:
-        try:
-            _KERNEL.append(build_native())
-        except RuntimeError as e:
-            log.warning("simulator shading kernel unavailable, using the numpy path: %s", e)
-            _KERNEL_ERROR[0] = str(e)
-            _KERNEL.append(None)
-    return _KERNEL[0]
+    return _KERNEL.get()
