@@ -205,10 +205,7 @@ def screen_non_finite(inp: Rows, geometry: bool) -> Rows:
     quaternion): their opacity becomes 0 and the bad values finite stand-ins (means 0, scales 1,
     the identity quaternion, features 0), so no NaN reaches an image or a gradient. Costs one
     reduction per tensor when everything is finite. Updates ``inp`` in place and returns it."""
-    features_ok = all_finite(inp.features)
-    if features_ok and not geometry:
-        return inp
-    bad = None if features_ok else ~torch.isfinite(inp.features).all(dim=-1)
+    bad = None if all_finite(inp.features) else ~torch.isfinite(inp.features).all(dim=-1)
     if geometry and not (
         all_finite(inp.means, inp.scales, inp.opacities, inp.quats)
         and (inp.quats is None or bool((inp.quats.detach().square().sum(-1) > 1e-24).all()))
