@@ -2,7 +2,8 @@
 
 Both parts map the same posed RGB-D-semantic frames of the analytic toy scene
 (:mod:`octosplat.splat.toy_scene`, 640x480, depth noise 0.01 z^2, object-level label noise
-P = 0.7) with the ``sgs`` backbone and the paper's mixins (robust mapping, background pruning).
+P = 0.7) with the ``sgs`` backbone and the paper's mixins (robust mapping, background pruning);
+``surfel2d`` (gsplat's ``rasterization_2dgs``) is mapped on the GPU after it, as ``gpu_surfel2d``.
 One viewpoint is ``add_frame`` + ``optimize(iterations)``; one iteration is one render + loss +
 backward + Adam step (``_mapping_step``, timed with the device synchronised). The GPU part maps at
 full resolution (downscale 1) through gsplat; the CPU part maps at 320x240 (downscale 2) through
@@ -41,19 +42,30 @@ TARGET_SECONDS_PER_VIEWPOINT = 0.5
 MIXINS = ["robust_mapping", "background_pruning"]
 
 
-def _sgs_class() -> type:
-    """The ``sgs`` backbone class through the plugin registry (as the pipeline builds it), or
-    imported from the bundled plugin folder when its entry point is not installed."""
+BUNDLED = {
+    "sgs": ("sgs", "octosplat_sgs.backbone", "SGSBackbone"),
+    "surfel2d": ("surfel2d", "octosplat_surfel2d.backbone", "SurfelBackbone"),
+}
+"""Backbones with a CUDA path: registry name -> (plugin folder, module, class) for the fallback."""
+
+
+def _backbone_class(name: str = "sgs") -> type:
+    """The backbone class through the plugin registry (as the pipeline builds it), or imported
+    from the bundled plugin folder when its entry point is not installed."""
     try:
         from octosplat.plugins import get_registry
 
-        return get_registry().get("backbone", "sgs")
+        return get_registry().get("backbone", name)
     except Exception as e:  # entry points missing (source tree on PYTHONPATH only)
-        print(f"# sgs not found through the registry ({e}); importing it from plugins/sgs", file=sys.stderr)
-        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "plugins" / "sgs"))
-        from octosplat_sgs.backbone import SGSBackbone
+        folder, module, cls = BUNDLED[name]
+        print(
+            f"# {name} not found through the registry ({e}); importing it from plugins/{folder}",
+            file=sys.stderr,
+        )
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "plugins" / folder))
+        import importlib
 
-        return SGSBackbone
+        return getattr(importlib.import_module(module), cls)
 
 
 def gpu_unavailable_reason() -> str | None:
@@ -96,8 +108,9 @@ def map_viewpoints(
     budget_s: float,
     seed: int = 0,
     on_viewpoint: Any = None,
+    backbone_name: str = "sgs",
 ) -> dict[str, Any]:
-    """Map ``frames`` one viewpoint at a time with a fresh ``sgs`` backbone on ``device``.
+    """Map ``frames`` one viewpoint at a time with a fresh backbone on ``device``.
 
     Args:
         frames: posed frames (:class:`octosplat.core.types.Frame`), mapped in order.
@@ -107,13 +120,15 @@ def map_viewpoints(
         budget_s: no new viewpoint starts after this many seconds (at least one is mapped).
         seed: the backbone's seed.
         on_viewpoint: called with the partial result after each viewpoint (or None).
+        backbone_name: the registered backbone (``sgs`` or ``surfel2d``: those with a CUDA path).
 
     Returns:
         The part's measurements (see the module docstring); seconds are wall seconds.
     """
-    cls = _sgs_class()
+    cls = _backbone_class(backbone_name)
     k = frames[0].intrinsics
     result: dict[str, Any] = {
+        "backbone": backbone_name,
         "device": device,
         "backend": "gsplat" if device == "cuda" else "cpu",
         "frame_width": k.width,
@@ -271,6 +286,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cpu-downscale", type=int, default=2, help="CPU mapping resolution divisor")
     p.add_argument("--skip-gpu", metavar="REASON", help="skip the GPU part, giving this reason")
     p.add_argument("--skip-cpu", action="store_true", help="skip the CPU part")
+    p.add_argument(
+        "--gpu-backbones",
+        default="sgs,surfel2d",
+        help="backbones mapped on the GPU, in order (sgs: the part the target is for; surfel2d: "
+        "gsplat's rasterization_2dgs, reported as gpu_surfel2d)",
+    )
     p.add_argument("--time-budget", type=float, default=0.0, help="seconds for both parts (0: none)")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     p.add_argument("--seed", type=int, default=0)
@@ -302,9 +323,17 @@ def main(argv: list[str] | None = None) -> int:
     if reason:
         report["gpu"] = {"skipped": reason}
         print(_summary("gpu", report["gpu"]), flush=True)
-    else:  # the GPU part first: its figure is the one this benchmark exists for
-        share = (budget - spent) * (0.6 if not args.skip_cpu else 0.95)
-        _run_part(report, "gpu", args, frames[: args.gpu_viewpoints], "cuda", downscale=1, budget_s=share)
+    else:  # the GPU parts first: SGS's figure is the one this benchmark exists for
+        names = [b for b in args.gpu_backbones.split(",") if b] or ["sgs"]
+        gpu_end = spent + (budget - spent) * (0.6 if not args.skip_cpu else 0.95)
+        for i, name in enumerate(names):
+            share = (gpu_end - (time.perf_counter() - t0)) / (len(names) - i)
+            key = "gpu" if name == "sgs" else f"gpu_{name}"
+            _run_part(
+                report, key, args, frames[: args.gpu_viewpoints], "cuda",
+                downscale=1, budget_s=share, backbone_name=name,
+            )  # fmt: skip
+        report.setdefault("gpu", {"skipped": "sgs not in --gpu-backbones"})
     spent = time.perf_counter() - t0
     if args.skip_cpu:
         report["cpu"] = {"skipped": "--skip-cpu"}
@@ -340,7 +369,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{m['torch_threads']} threads of {m['cpu_count']} CPUs, load {m['load_average_1min']:.1f}",
         flush=True,
     )
-    failed = any("error" in part for part in (gpu, cpu))
+    failed = any(
+        "error" in part
+        for key, part in report.items()
+        if key.startswith(("gpu", "cpu")) and isinstance(part, dict)
+    )
     return 1 if failed else 0
 
 

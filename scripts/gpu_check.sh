@@ -10,7 +10,9 @@
 #   3. tests:   tests/splat/test_rasterizer_gsplat.py and every other test file named *cuda* or
 #               *gsplat* (or marked cuda) under tests/ and plugins/*/tests; a module that cannot
 #               be imported here is reported and the others still run;
-#   4. bench:   benchmarks/bench_gpu_mapping.py (GPU at 640x480 beside the CPU kernel at 320x240);
+#               (among them the 3D rasterizer's and the surfel rasterizer's CPU/CUDA agreement);
+#   4. bench:   benchmarks/bench_gpu_mapping.py (SGS on the GPU at 640x480, then surfel2d, beside
+#               the CPU kernel at 320x240);
 #   5. summary: $OUT/gpu_check.json with every figure and step status.
 # Every step runs under `timeout`, sized from a total budget, so a slow step still leaves the
 # others' results. Writes to $OUT: gpu_check.json and one log per step (env, build, tests, bench).
@@ -162,6 +164,10 @@ build_cpu() {
 import time; t = time.time()
 from octosplat.splat.rasterizer import cpu; cpu.kernel()
 from octosplat.splat import losses; losses.build_ssim_kernel()
+try:  # the surfel kernel the surfel2d gsplat tests compare against
+    from octosplat_surfel2d.rasterizer import cpu as surfel_cpu; surfel_cpu.kernel()
+except Exception as e:
+    print(f"surfel CPU kernel not built: {type(e).__name__}: {e}")
 print(f"CPU kernels built in {time.time() - t:.1f} s")'
 }
 build_gsplat() {
@@ -265,6 +271,8 @@ report = {
     "cpu_seconds_per_viewpoint": bench.get("cpu", {}).get("median_seconds_per_viewpoint"),
     "cpu_iteration_seconds": bench.get("cpu", {}).get("median_iteration_seconds"),
     "gpu_ratio_vs_target": bench.get("gpu_ratio_vs_target"),
+    "gpu_surfel2d_seconds_per_viewpoint": bench.get("gpu_surfel2d", {}).get("median_seconds_per_viewpoint"),
+    "gpu_surfel2d_iteration_seconds": bench.get("gpu_surfel2d", {}).get("median_iteration_seconds"),
     "target_seconds_per_viewpoint": bench.get("target_seconds_per_viewpoint"),
     "env": env, "benchmark": bench,
 }

@@ -109,10 +109,10 @@ class SurfelConfig(BackboneConfig):
         description="Surfel centres and ray hits nearer than this are not rendered, metres "
         "(2DGS hard-codes 0.2, which hides most of a close manipulator view).",
     )
-    raster_backend: Literal["auto", "cpu", "reference"] = Field(
+    raster_backend: Literal["auto", "cpu", "gsplat", "reference"] = Field(
         "auto",
-        description="Surfel rasterizer backend (auto: the compiled CPU kernel for CPU tensors, "
-        "else the pure-PyTorch reference).",
+        description="Surfel rasterizer backend (auto: gsplat's rasterization_2dgs on a CUDA device "
+        "when gsplat is installed, the compiled CPU kernel on the CPU, else the pure-PyTorch reference).",
     )
 
 

@@ -305,10 +305,11 @@ def test_pruning_reads_opacity_and_the_larger_tangent_scale(plane_frames) -> Non
     assert mask[:3].all() and not mask[3:].any()
 
 
-def test_config_rejects_backends_the_surfel_rasterizer_lacks() -> None:
+def test_config_accepts_the_surfel_rasterizer_backends_only() -> None:
     cls = get_registry().get("backbone", "surfel2d")
     with pytest.raises(Exception, match="raster_backend"):
-        cls.Config(raster_backend="gsplat")
+        cls.Config(raster_backend="cuda")
+    assert cls.Config(raster_backend="gsplat").raster_backend == "gsplat"
     config = cls.Config()
     assert config.near_plane == 0.05 and config.lr.quats == 1e-3 and config.lr.scales == 1e-3
     with pytest.raises(Exception, match="near_plane"):

@@ -2,9 +2,10 @@
 
 A surfel is an oriented disk: centre ``p``, rotation ``R`` (columns: tangents ``t_u``, ``t_v`` and
 normal ``n``) and two tangent scales; local point (u, v) sits at ``p + s_u u t_u + s_v v t_v``.
-Backends: ``"cpu"`` (compiled C++/OpenMP kernel, analytic backward, float32) and ``"reference"``
-(pure PyTorch, dense, slow; the specification). This package renders; it owns no parameters,
-losses (see :mod:`octosplat_surfel2d.losses`) or optimisers.
+Backends: ``"cpu"`` (compiled C++/OpenMP kernel, analytic backward, float32), ``"gsplat"`` (CUDA,
+gsplat's ``rasterization_2dgs``, optional; its few differences are listed in
+:mod:`.gsplat_backend`) and ``"reference"`` (pure PyTorch, dense, slow; the specification). This
+package renders; it owns no parameters, losses (see :mod:`octosplat_surfel2d.losses`) or optimisers.
 
 Image formation (constants in :mod:`.constants`):
 
@@ -32,7 +33,7 @@ import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
-from octosplat_surfel2d.rasterizer import cpu, reference
+from octosplat_surfel2d.rasterizer import cpu, gsplat_backend, reference
 from octosplat_surfel2d.rasterizer.constants import DEFAULT_FAR, DEFAULT_NEAR
 from octosplat_surfel2d.rasterizer.inputs import SurfelInputs, validate_inputs
 
@@ -77,24 +78,43 @@ class SurfelOutput:
         )
 
 
+def _gsplat_ready() -> bool:
+    return torch.cuda.is_available() and gsplat_backend.gsplat_available()
+
+
 def available_backends() -> list[str]:
     """Backends that can run here, fastest first (the first call may compile the kernel)."""
-    return (["cpu"] if cpu.kernel_available() else []) + ["reference"]
+    gpu = ["gsplat"] if _gsplat_ready() else []
+    return gpu + (["cpu"] if cpu.kernel_available() else []) + ["reference"]
+
+
+def _fallback(reason: str) -> str:
+    if reason not in _WARNED:
+        _WARNED.add(reason)
+        log.warning("%s; using the slow reference surfel rasterizer", reason)
+    return "reference"
 
 
 def _resolve_backend(backend: str, inp: SurfelInputs) -> str:
+    on_cuda = inp.means.is_cuda
     if backend == "auto":
-        if not inp.means.is_cuda and cpu.kernel_available():
+        if on_cuda:
+            return "gsplat" if _gsplat_ready() else _fallback("gsplat is not importable for CUDA tensors")
+        if inp.means.device.type == "cpu" and cpu.kernel_available():
             return "cpu"
-        if "fallback" not in _WARNED:
-            _WARNED.add("fallback")
-            log.warning("the CPU surfel kernel is unavailable here; using the slow reference rasterizer")
-        return "reference"
+        return _fallback("the CPU surfel kernel is unavailable here")
     if backend == "cpu":
         if inp.means.device.type != "cpu":
-            raise ValidationError("backend", backend, "'reference' or 'auto' for tensors not on the CPU")
+            raise ValidationError(
+                "backend", backend, "'gsplat', 'reference' or 'auto' for tensors not on the CPU"
+            )
         if not cpu.kernel_available():
             raise RuntimeError("backend 'cpu' requested but the CPU surfel kernel could not be built")
+    if backend == "gsplat":
+        if not on_cuda:
+            raise ValidationError("backend", backend, "'cpu', 'reference' or 'auto' for tensors not on CUDA")
+        if not _gsplat_ready():
+            raise RuntimeError("backend 'gsplat' requested but gsplat is not importable")
     return backend
 
 
@@ -146,22 +166,28 @@ def rasterize_surfels(
         near: near plane, metres: centres and ray hits nearer than this are dropped (2DGS uses a
             fixed 0.2 m; the default suits close manipulator views).
         far: centres farther than this (camera z) are culled, metres.
-        backend: "auto" (the CPU kernel for CPU tensors, else the reference), "cpu" or "reference".
+        backend: "auto" (gsplat for CUDA tensors when importable, the CPU kernel for CPU tensors,
+            else the reference with one logged warning), "cpu", "gsplat" or "reference".
         distortion: compute the depth distortion map (the reference's pairwise sum is
-            quadratic in the surfels per pixel; the kernel's costs one extra channel).
+            quadratic in the surfels per pixel; the kernel's and gsplat's cost one extra channel).
 
     Returns:
         :class:`SurfelOutput` in the dtype of ``means`` (the CPU kernel computes in float32).
 
     Raises:
         ValidationError: for a malformed argument (shape, dtype, device, camera, size, backend).
-        RuntimeError: when ``backend="cpu"`` cannot run here.
+        RuntimeError: when ``backend="cpu"`` or ``"gsplat"`` cannot run here.
     """
     inp = validate_inputs(
         means, quats, scales, opacities, features, viewmat, K, width, height, near, far, backend
     )
     chosen = _resolve_backend(backend, inp)
-    out = cpu.rasterize_cpu(inp) if chosen == "cpu" else _rasterize_reference(inp, distortion)
+    if chosen == "cpu":
+        out = cpu.rasterize_cpu(inp)
+    elif chosen == "gsplat":
+        out = gsplat_backend.rasterize_gsplat(inp)
+    else:
+        out = _rasterize_reference(inp, distortion)
     if not distortion:
         out.distortion = torch.zeros_like(out.depth)
     out.meta["backend"] = chosen

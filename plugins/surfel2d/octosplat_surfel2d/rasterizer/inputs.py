@@ -21,7 +21,7 @@ from octosplat.splat.rasterizer.inputs import (
     screen_non_finite,
 )
 
-BACKENDS: tuple[str, ...] = ("auto", "cpu", "reference")
+BACKENDS: tuple[str, ...] = ("auto", "cpu", "gsplat", "reference")
 
 
 @dataclass
