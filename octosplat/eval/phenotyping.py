@@ -25,15 +25,17 @@ Steps (the paper's Phenotyping section):
       cloud fills its hull; it is not a sampled surface).
    b. Candidate partitions: spectral cuts of the k-nearest-neighbour graph of (at most
       ``split_sample_points`` of) its points into k = 2 up to ``split_max_parts`` parts; they cut
-      the sampled surface where it is narrow. The first k is accepted whose parts all have at least
-      ``min_samples`` points, a hull volume of at least ``split_min_part_fraction`` of the map's
-      median cluster volume, and a blob shape (smallest principal spread >= ``split_min_thickness``
-      of the largest), and where every boundary between two parts (points with a k-nearest neighbour
-      in the other part) is a concave neck: its median depth below the cluster's hull is at least
-      ``split_neck_depth`` of the cluster's equivalent radius *and* ``split_neck_contrast`` times
-      the thickness of either part (median depth of a part's points below its own hull). Cutting one
-      fruit in pieces fails the first test (the cut runs along the hull surface); a solid or thick
-      blob fails the second.
+      the sampled surface where it is narrow. The graph takes the fewest neighbours per point (10,
+      20, 40 or 80) that connect it: fruits of a truss seen from a few views are often joined by
+      only a few points, which a sparse graph leaves in separate pieces. The first k is accepted
+      whose parts all have at least ``min_samples`` points, a hull volume of at least
+      ``split_min_part_fraction`` of the map's median cluster volume, and a blob shape (smallest
+      principal spread >= ``split_min_thickness`` of the largest), and where every boundary between
+      two parts (points with a k-nearest neighbour in the other part) is a concave neck: its median
+      depth below the cluster's hull is at least ``split_neck_depth`` of the cluster's equivalent
+      radius *and* ``split_neck_contrast`` times the thickness of either part (median depth of a
+      part's points below its own hull). Cutting one fruit in pieces fails the first test (the cut
+      runs along the hull surface); a solid or thick blob fails the second.
    c. Every point joins the part of its nearest sampled point, then moves to the neighbouring part
       whose least-squares sphere it lies closest to (so the boundary sits where the surfaces
       meet); each part is examined again (a truss is split step by step), up to four levels deep.
@@ -417,6 +419,13 @@ def _hull(points: np.ndarray) -> ConvexHull | None:
         return None
 
 
+KNN_NEIGHBOURS: tuple[int, ...] = (10, 20, 40, 80)
+"""Neighbours per point of the split search's graph: the fewest of these that connect the sample.
+Touching fruits seen from a few views are often joined by only a few points, which a sparse
+neighbour graph leaves apart; spectral cuts need one connected graph, and then fall on exactly
+those weak joins."""
+
+
 def _best_partition(X: np.ndarray, d: np.ndarray, radius: float, rule: _SplitRule) -> np.ndarray | None:
     """[M] part labels of the first spectral partition (k = 2 .. max_parts) whose parts meet only
     in concave necks, or None when none does.
@@ -426,19 +435,22 @@ def _best_partition(X: np.ndarray, d: np.ndarray, radius: float, rule: _SplitRul
     cuts follow the sampled surface and fall on the necks between fruits, whatever their sizes.
     """
     from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
     from sklearn.cluster import KMeans
     from sklearn.manifold import spectral_embedding
 
-    k_nn = min(10, len(X) - 1)
-    _, nn = cKDTree(X).query(X, k=k_nn + 1)
-    src = np.repeat(np.arange(len(X)), k_nn)
-    dst = nn[:, 1:].ravel()
-    graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(len(X), len(X))).tocsr()
-    graph = ((graph + graph.T) > 0).astype(np.float64)
-    from scipy.sparse.csgraph import connected_components
-
-    if connected_components(graph, directed=False)[0] > 1:
-        return None  # the sample of a DBSCAN cluster is connected but for stray points
+    tree = cKDTree(X)
+    for k_nn in KNN_NEIGHBOURS:
+        k_nn = min(k_nn, len(X) - 1)
+        _, nn = tree.query(X, k=k_nn + 1)
+        src = np.repeat(np.arange(len(X)), k_nn)
+        dst = nn[:, 1:].ravel()
+        graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(len(X), len(X))).tocsr()
+        graph = ((graph + graph.T) > 0).astype(np.float64)
+        if connected_components(graph, directed=False)[0] == 1:
+            break
+    else:
+        return None  # no neighbour graph of the sample is connected
     emb = spectral_embedding(graph, n_components=rule.max_parts, drop_first=False, random_state=0)
     for k in range(2, rule.max_parts + 1):
         if len(X) < k * rule.min_part_points:

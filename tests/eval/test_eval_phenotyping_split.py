@@ -85,6 +85,35 @@ def test_three_touching_tomatoes_in_a_truss_come_out_as_three() -> None:
     assert phenotype(pts, PLAIN).total_volume > 1.3 * sum(convex_hull_volume(p)[0] for p in parts)
 
 
+def test_the_split_search_densifies_a_disconnected_neighbour_graph(monkeypatch) -> None:
+    """Two fruit caps a few millimetres apart (their contact unseen): each point's 10 nearest
+    neighbours lie on its own cap, so that graph has two components and no spectral cut; the
+    search takes more neighbours until the graph is connected and cuts between the caps."""
+    import octosplat.eval.phenotyping as ph
+
+    r = 0.023
+    rng = np.random.default_rng(7)
+    caps = []
+    for sign in (-1.0, 1.0):
+        v = rng.normal(size=(4000, 3))
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        cap = np.array([sign * r, 0.0, 0.5]) + r * v
+        caps.append(cap[(cap[:, 1] < 0.0) & (sign * cap[:, 0] > 0.004)][:700])
+    X = np.vstack(caps)
+    truth = np.repeat([0, 1], [len(caps[0]), len(caps[1])])
+    rule = ph._SplitRule(
+        concavity=0.0, max_solidity=1.0, neck_depth=0.0, neck_contrast=1.0, max_parts=2,
+        min_part_volume=0.0, min_thickness=0.0, min_part_points=10, sample_points=1500,
+    )  # fmt: skip
+    d = ph.hull_depth(X, ph._hull(X))
+    labels = ph._best_partition(X, d, ph._equivalent_radius(ph._hull(X).volume), rule)
+    assert labels is not None
+    agree = max(np.mean(labels == truth), np.mean(labels != truth))
+    assert agree > 0.98
+    monkeypatch.setattr(ph, "KNN_NEIGHBOURS", (10,))
+    assert ph._best_partition(X, d, ph._equivalent_radius(ph._hull(X).volume), rule) is None
+
+
 def test_a_chain_of_three_is_not_cut_through_the_middle_fruit() -> None:
     r = 0.022
     centres = [(-2 * r, 0.0, 0.5), (0.0, 0.0, 0.5), (2 * r, 0.0, 0.5)]
