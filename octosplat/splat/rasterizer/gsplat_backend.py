@@ -23,28 +23,31 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
-@functools.lru_cache(maxsize=1)
-def _gsplat() -> Any | None:
+@functools.cache
+def gsplat_module(entry: str = "rasterization") -> Any | None:
+    """The ``gsplat`` module when it imports and exposes ``entry`` (a rendering function), else
+    None (the reason logged at debug level). Its CUDA kernels build on first use, not here."""
     try:
         import gsplat
     except Exception as e:  # not installed, or its CUDA build is broken
         log.debug("gsplat unavailable: %s", e)
         return None
-    if not hasattr(gsplat, "rasterization"):
+    if not hasattr(gsplat, entry):
+        log.debug("gsplat %s has no %s", getattr(gsplat, "__version__", "?"), entry)
         return None
     return gsplat
 
 
 def gsplat_available() -> bool:
     """True when gsplat imports and exposes ``rasterization`` (its kernels build on first use)."""
-    return _gsplat() is not None
+    return gsplat_module() is not None
 
 
 def rasterize_gsplat(inp: RasterInputs) -> RasterOutput:
     """Render ``inp`` (CUDA tensors) with ``gsplat.rasterization``; returns a RasterOutput."""
     from octosplat.splat.rasterizer import RasterOutput
 
-    gsplat = _gsplat()
+    gsplat = gsplat_module()
     if gsplat is None:
         raise RuntimeError("gsplat is not importable")
     inp = screen_non_finite(inp, geometry=True)  # gsplat itself does not screen NaN or Inf

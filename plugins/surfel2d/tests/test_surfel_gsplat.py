@@ -139,6 +139,15 @@ def test_gsplat_colours_carry_centre_depth_and_its_square_with_gradients():
     torch.testing.assert_close(means.grad, scene["viewmat"][2, :3].expand(12, 3))
 
 
+def test_the_backend_needs_gsplats_2dgs_entry_point():
+    pytest.importorskip("gsplat")
+    from octosplat.splat.rasterizer.gsplat_backend import gsplat_module
+    from octosplat_surfel2d.rasterizer import gsplat_backend
+
+    assert gsplat_module(gsplat_backend.ENTRY) is not None and gsplat_backend.gsplat_available()
+    assert gsplat_module("no_such_rasterizer") is None
+
+
 def test_gsplat_projection_conventions_match_the_reference():
     """gsplat's PyTorch projection of 2D Gaussians (the specification of its CUDA kernel) gives the
     reference's ray transforms, camera-facing normals and centre depths; for disks facing the

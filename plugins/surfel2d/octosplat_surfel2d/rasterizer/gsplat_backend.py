@@ -23,38 +23,26 @@ built around, ``plugins/surfel2d/tests/test_surfel_gsplat.py``):
 
 from __future__ import annotations
 
-import functools
-import logging
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
+from octosplat.splat.rasterizer.gsplat_backend import gsplat_module
 from octosplat_surfel2d.rasterizer.inputs import SurfelInputs
 
 if TYPE_CHECKING:
     from octosplat_surfel2d.rasterizer import SurfelOutput
 
-log = logging.getLogger(__name__)
+__all__ = ["ENTRY", "gsplat_available", "gsplat_colors", "rasterize_gsplat"]
 
-__all__ = ["gsplat_available", "gsplat_colors", "rasterize_gsplat"]
-
-
-@functools.lru_cache(maxsize=1)
-def _gsplat() -> Any | None:
-    try:
-        import gsplat
-    except Exception as e:  # not installed, or its CUDA build is broken
-        log.debug("gsplat unavailable: %s", e)
-        return None
-    if not hasattr(gsplat, "rasterization_2dgs"):
-        return None
-    return gsplat
+ENTRY = "rasterization_2dgs"
+"""The gsplat function this backend calls."""
 
 
 def gsplat_available() -> bool:
     """True when gsplat imports and exposes ``rasterization_2dgs`` (its kernels build on first use)."""
-    return _gsplat() is not None
+    return gsplat_module(ENTRY) is not None
 
 
 def gsplat_colors(inp: SurfelInputs) -> tuple[Tensor, Tensor]:
@@ -84,7 +72,7 @@ def rasterize_gsplat(inp: SurfelInputs) -> SurfelOutput:
     """
     from octosplat_surfel2d.rasterizer import SurfelOutput
 
-    gsplat = _gsplat()
+    gsplat = gsplat_module(ENTRY)
     if gsplat is None:
         raise RuntimeError("gsplat is not importable")
     dtype = inp.means.dtype
