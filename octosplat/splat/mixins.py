@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 from typing import Literal
 
+import torch
 from pydantic import Field
 from torch import Tensor
 
@@ -149,6 +150,12 @@ class BackgroundPruningConfig(PluginConfig):
         lt=NUM_CLASSES,
         description="The class whose Gaussians are removed.",
     )
+    min_age: int = Field(
+        0,
+        ge=0,
+        description="Keyframes a Gaussian must have seen added after the one it was born from before "
+        "it may be pruned (0: at any age, the authors' rule); needs the backbone's birth_frame buffer.",
+    )
 
 
 class BackgroundPruning(BackboneMixin):
@@ -160,6 +167,11 @@ class BackgroundPruning(BackboneMixin):
     Config = BackgroundPruningConfig
 
     def attach(self, backbone: MixinHost) -> None:
+        if self.config.min_age > 0 and "birth_frame" not in backbone.store:
+            raise PluginError(
+                f"background_pruning.min_age: {self.config.min_age} needs a backbone whose store has a "
+                f"birth_frame buffer; {getattr(backbone, 'name', type(backbone).__name__)!r} has none: use 0"
+            )
         if self.config.distance == "semantic_color" and not callable(
             getattr(backbone, "color_distance", None)
         ):
@@ -174,4 +186,15 @@ class BackgroundPruning(BackboneMixin):
             d = backbone.color_distance(self.config.label)  # type: ignore[attr-defined]
         else:
             d = backbone.semantic_distance(self.config.label)
-        return d < self.config.threshold
+        mask = d < self.config.threshold
+        if self.config.min_age > 0:
+            mask &= self.ages(backbone) >= self.config.min_age
+        return mask
+
+    @staticmethod
+    def ages(backbone: MixinHost) -> Tensor:
+        """[N] int64 keyframes added after each Gaussian's birth keyframe (its ``birth_frame``)."""
+        births = backbone.store["birth_frame"]
+        ids = sorted(int(k.frame_id) for k in getattr(backbone, "keyframes", []))
+        kf = torch.tensor(ids, dtype=births.dtype, device=births.device)
+        return len(ids) - torch.searchsorted(kf, births.contiguous(), right=True)

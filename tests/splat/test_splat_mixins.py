@@ -235,6 +235,38 @@ def test_background_pruning_semantic_color_needs_colour_semantics() -> None:
         mixin.attach(NoColour())
 
 
+def test_background_pruning_min_age_spares_gaussians_of_the_latest_keyframes() -> None:
+    frames = toy_frames(3, 32, 24)
+    backbone = _sgs(
+        downscale=1,
+        pruning={"max_scale_ratio": 100.0},
+        mixins=[{"type": "background_pruning", "min_age": 2}],
+    )
+    births = []
+    for f in frames:
+        before = backbone.num_gaussians
+        backbone.add_frame(f)
+        births.append(backbone.num_gaussians - before)
+    assert all(b > 0 for b in births)
+    ages = BackgroundPruning.ages(backbone)
+    expected = torch.cat([torch.full((b,), 2 - i) for i, b in enumerate(births)])
+    assert torch.equal(ages, expected)
+    backbone.store.set_values("semantics", torch.zeros(backbone.num_gaussians, 3))  # all background
+    removed = backbone.prune()
+    assert removed == births[0]  # only the first keyframe's Gaussians are two keyframes old
+    assert bool((backbone.store["birth_frame"] != frames[0].frame_id).all())
+
+
+def test_background_pruning_min_age_needs_birth_frames() -> None:
+    class NoBirths:
+        name = "ageless"
+        store: dict = {}
+
+    with pytest.raises(PluginError, match="min_age.*ageless"):
+        BackgroundPruning(BackgroundPruningConfig(min_age=1)).attach(NoBirths())
+    BackgroundPruning(BackgroundPruningConfig(min_age=0)).attach(NoBirths())
+
+
 def test_background_pruning_threshold_and_label_are_configurable() -> None:
     frame = toy_frames(1, 32, 24)[0]
     backbone = _sgs(
