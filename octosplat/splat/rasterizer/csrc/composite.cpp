@@ -294,10 +294,11 @@ std::vector<at::Tensor> composite_forward(const at::Tensor& means2d, const at::T
   auto iopts = means2d.options().dtype(at::kInt);
   auto order = at::empty({v}, iopts);
   auto band_start = at::zeros({nb + 1}, iopts);
-  auto slot_start = at::zeros({v + 1}, iopts);
+  auto slot_start = at::empty({v + 1}, iopts);  // a prefix sum: entry 0 here, the rest below
   int32_t* po = order.data_ptr<int32_t>();
   int32_t* pbs = band_start.data_ptr<int32_t>();
   int32_t* pss = slot_start.data_ptr<int32_t>();
+  pss[0] = 0;
   if (v > 0) std::memcpy(po, idx.data(), v * sizeof(int32_t));
   const int64_t nc = d + 1;
   auto splats = at::empty({v, kSplatWords}, iopts);
@@ -433,18 +434,21 @@ std::vector<at::Tensor> composite_backward(
     }
   }
 
+  // A visible Gaussian's row is the sum of its slots, from 0 in slot order; the other rows are
+  // zero. Each row is written once, so the gradients need no zero fill beforehand.
   auto fopts = channels.options();
-  auto v_means2d = at::zeros({n, 2}, fopts);
-  auto v_conics = at::zeros({n, 3}, fopts);
-  auto v_depths = at::zeros({n}, fopts);
-  auto v_opac = at::zeros({n}, fopts);
-  auto v_feat = at::zeros({n, d}, fopts);
+  auto v_means2d = at::empty({n, 2}, fopts);
+  auto v_conics = at::empty({n, 3}, fopts);
+  auto v_depths = at::empty({n}, fopts);
+  auto v_opac = at::empty({n}, fopts);
+  auto v_feat = at::empty({n, d}, fopts);
   float* gm = v_means2d.data_ptr<float>();
   float* gc = v_conics.data_ptr<float>();
   float* gd = v_depths.data_ptr<float>();
   float* go = v_opac.data_ptr<float>();
   float* gf = v_feat.data_ptr<float>();
   const float* psl = slots.data();
+  std::vector<uint8_t> visible(n, 0);
 #pragma omp parallel for schedule(static) if (v >= kParallelMin)
   for (int64_t s = 0; s < v; ++s) {
 #if defined(__GNUC__)
@@ -458,15 +462,27 @@ std::vector<at::Tensor> composite_backward(
     }
 #endif
     const int64_t i = po[s];
-    float* dst[4] = {gm + 2 * i, gc + 3 * i, go + i, gd + i};
+    visible[i] = 1;
+    float sum[7] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};  // mx, my, a, b, c, o, z
+    float* fi = gf + i * d;
+    for (int64_t c = 0; c < d; ++c) fi[c] = 0.0f;
     for (int32_t slot = pss[s]; slot < pss[s + 1]; ++slot) {
       const float* src = psl + slot * ng;
-      dst[0][0] += src[0], dst[0][1] += src[1];
-      dst[1][0] += src[2], dst[1][1] += src[3], dst[1][2] += src[4];
-      dst[2][0] += src[5];
-      dst[3][0] += src[6];
-      for (int64_t c = 0; c < d; ++c) gf[i * d + c] += src[7 + c];
+      for (int c = 0; c < 7; ++c) sum[c] += src[c];
+      for (int64_t c = 0; c < d; ++c) fi[c] += src[7 + c];
     }
+    gm[2 * i] = sum[0], gm[2 * i + 1] = sum[1];
+    gc[3 * i] = sum[2], gc[3 * i + 1] = sum[3], gc[3 * i + 2] = sum[4];
+    go[i] = sum[5];
+    gd[i] = sum[6];
+  }
+#pragma omp parallel for schedule(static) if (n >= kParallelMin)
+  for (int64_t i = 0; i < n; ++i) {
+    if (visible[i]) continue;
+    gm[2 * i] = gm[2 * i + 1] = 0.0f;
+    gc[3 * i] = gc[3 * i + 1] = gc[3 * i + 2] = 0.0f;
+    go[i] = gd[i] = 0.0f;
+    for (int64_t c = 0; c < d; ++c) gf[i * d + c] = 0.0f;
   }
   return {v_means2d, v_conics, v_depths, v_opac, v_feat};
 }

@@ -176,11 +176,13 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
   const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
   auto fopts = means.options().dtype(at::kFloat);
-  auto means2d = at::zeros({n, 2}, fopts);
-  auto conics = at::zeros({n, 3}, fopts);
-  auto depths = at::zeros({n}, fopts);
-  auto radii = at::zeros({n, 2}, fopts.dtype(at::kInt));
-  auto invalid = at::zeros({n}, fopts.dtype(at::kBool));
+  // Every element is written by the loop below (zero where a Gaussian is culled), so the
+  // outputs need no separate zero fill.
+  auto means2d = at::empty({n, 2}, fopts);
+  auto conics = at::empty({n, 3}, fopts);
+  auto depths = at::empty({n}, fopts);
+  auto radii = at::empty({n, 2}, fopts.dtype(at::kInt));
+  auto invalid = at::empty({n}, fopts.dtype(at::kBool));
   const float* pm = means.data_ptr<float>();
   const float* ps = scales.data_ptr<float>();
   const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
@@ -199,6 +201,11 @@ std::vector<at::Tensor> project_forward(const at::Tensor& means, const at::Tenso
     scales_of(ps, ns, i, s);
     const float* q = has_q ? pq + 4 * i : nullptr;
     const double o = po[i];
+    p2[2 * i] = p2[2 * i + 1] = 0.0f;
+    pc[3 * i] = pc[3 * i + 1] = pc[3 * i + 2] = 0.0f;
+    pd[i] = 0.0f;
+    pr[2 * i] = pr[2 * i + 1] = 0;
+    pinv[i] = false;
     if (!finite_params(m, s, q, po[i])) {
       pinv[i] = true;
       continue;
@@ -240,9 +247,10 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
   const int64_t n = means.size(0), ns = scales.size(1);
   const bool has_q = quats.dim() == 2;  // a 1-D empty tensor stands for "no quaternions"
   const Camera cam = make_camera(viewmat, K, width, height, k.fov_margin);
-  auto v_means = at::zeros({n, 3}, means.options());
-  auto v_scales = at::zeros({n, ns}, means.options());
-  auto v_quats = has_q ? at::zeros({n, 4}, means.options()) : at::Tensor();
+  // Every row is written by the loop below (zeros for a culled Gaussian): no zero fill.
+  auto v_means = at::empty({n, 3}, means.options());
+  auto v_scales = at::empty({n, ns}, means.options());
+  auto v_quats = has_q ? at::empty({n, 4}, means.options()) : at::Tensor();
   const float* pm = means.data_ptr<float>();
   const float* ps = scales.data_ptr<float>();
   const float* pq = has_q ? quats.data_ptr<float>() : nullptr;
@@ -256,7 +264,12 @@ std::vector<at::Tensor> project_backward(const at::Tensor& means, const at::Tens
 
 #pragma omp parallel for schedule(static) if (n >= kParallelMin)
   for (int64_t i = 0; i < n; ++i) {
-    if (pr[2 * i] <= 0) continue;
+    if (pr[2 * i] <= 0) {
+      gm[3 * i] = gm[3 * i + 1] = gm[3 * i + 2] = 0.0f;
+      for (int64_t cc = 0; cc < ns; ++cc) gs[ns * i + cc] = 0.0f;
+      if (has_q) gq[4 * i] = gq[4 * i + 1] = gq[4 * i + 2] = gq[4 * i + 3] = 0.0f;
+      continue;
+    }
     const float* q = has_q ? pq + 4 * i : nullptr;
     float s[3];
     scales_of(ps, ns, i, s);
