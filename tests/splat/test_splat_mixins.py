@@ -80,6 +80,7 @@ def test_mixins_resolve_from_names_dicts_and_objects() -> None:
         "threshold": 0.25,
         "distance": "probability",
         "label": 0,
+        "min_age": 0,
     }
     again = cls.Config.model_validate(dumped)
     assert again.mixins == cfg.mixins
