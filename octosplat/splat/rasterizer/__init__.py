@@ -27,7 +27,6 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
@@ -73,13 +72,9 @@ def _cpu_kernel_ready() -> bool:
 
 
 def _gsplat_ready() -> bool:
-    if not torch.cuda.is_available():
-        return False
-    try:
-        from octosplat.splat.rasterizer import gsplat_backend
-    except ImportError:
-        return False
-    return gsplat_backend.gsplat_available()
+    from octosplat.splat.rasterizer import gsplat_backend
+
+    return gsplat_backend.gsplat_ready()
 
 
 def available_backends() -> list[str]:

@@ -43,6 +43,12 @@ def gsplat_available() -> bool:
     return gsplat_module() is not None
 
 
+def gsplat_ready(entry: str = "rasterization") -> bool:
+    """True when a CUDA device is present and gsplat exposes ``entry``: a backend that calls
+    ``entry`` can render CUDA tensors here."""
+    return torch.cuda.is_available() and gsplat_module(entry) is not None
+
+
 def rasterize_gsplat(inp: RasterInputs) -> RasterOutput:
     """Render ``inp`` (CUDA tensors) with ``gsplat.rasterization``; returns a RasterOutput."""
     from octosplat.splat.rasterizer import RasterOutput

@@ -33,6 +33,7 @@ import torch
 from torch import Tensor
 
 from octosplat.core.errors import ValidationError
+from octosplat.splat.rasterizer.gsplat_backend import gsplat_ready
 from octosplat_surfel2d.rasterizer import cpu, gsplat_backend, reference
 from octosplat_surfel2d.rasterizer.constants import DEFAULT_FAR, DEFAULT_NEAR
 from octosplat_surfel2d.rasterizer.inputs import SurfelInputs, validate_inputs
@@ -79,7 +80,7 @@ class SurfelOutput:
 
 
 def _gsplat_ready() -> bool:
-    return torch.cuda.is_available() and gsplat_backend.gsplat_available()
+    return gsplat_ready(gsplat_backend.ENTRY)
 
 
 def available_backends() -> list[str]:
@@ -185,7 +186,7 @@ def rasterize_surfels(
     if chosen == "cpu":
         out = cpu.rasterize_cpu(inp)
     elif chosen == "gsplat":
-        out = gsplat_backend.rasterize_gsplat(inp)
+        out = gsplat_backend.rasterize_gsplat(inp, distortion)
     else:
         out = _rasterize_reference(inp, distortion)
     if not distortion:
