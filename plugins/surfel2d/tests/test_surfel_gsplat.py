@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from octosplat.core.errors import ValidationError
+from octosplat.sim.meshing import axis_angle
 from octosplat.splat.rasterizer.testing import (
     camera_to_world,
     frustum_points,
@@ -30,13 +31,8 @@ PARAMS = ("means", "quats", "scales", "opacities", "features")
 
 
 def _axis_angle(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """[N, 3, 3] rotations about unit ``axis`` [N, 3] by ``angle`` [N] (Rodrigues)."""
-    x, y, z = axis.unbind(-1)
-    zero = torch.zeros_like(x)
-    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(-1, 3, 3)
-    eye = torch.eye(3, dtype=axis.dtype).expand_as(k)
-    s, c = torch.sin(angle)[:, None, None], torch.cos(angle)[:, None, None]
-    return eye + s * k + (1 - c) * (k @ k)
+    """[N, 3, 3] float64 rotations about ``axis`` [N, 3] by ``angle`` [N] (the simulator's Rodrigues)."""
+    return torch.from_numpy(axis_angle(axis.numpy(), angle.numpy()))
 
 
 def _turn_z_to(direction: torch.Tensor) -> torch.Tensor:
@@ -132,6 +128,7 @@ def test_gsplat_colours_carry_centre_depth_and_its_square_with_gradients():
     colors, z = gsplat_colors(inp)
     proj = reference.project(inp)
     assert colors.shape == (12, 4) and colors.dtype == torch.float32
+    assert torch.equal(gsplat_colors(inp, squared=False)[0], colors[:, :3])
     torch.testing.assert_close(z, proj.depths)
     torch.testing.assert_close(colors[:, 2], z.float())
     torch.testing.assert_close(colors[:, 3], (z * z).float())

@@ -45,15 +45,21 @@ def gsplat_available() -> bool:
     return gsplat_module(ENTRY) is not None
 
 
-def gsplat_colors(inp: SurfelInputs) -> tuple[Tensor, Tensor]:
+def gsplat_colors(inp: SurfelInputs, squared: bool = True) -> tuple[Tensor, Tensor]:
     """The colours gsplat composites and the surfels' camera z.
 
+    Args:
+        inp: the validated surfels.
+        squared: append the centre z squared (the distortion's second moment).
+
     Returns:
-        ([N, D + 2] features, centre z and centre z squared; float32, in the autograd graph of
-        ``means`` and ``features``), ([N] camera z of the centres, metres).
+        ([N, D + 2] features, centre z and centre z squared, or [N, D + 1] without the square;
+        float32, in the autograd graph of ``means`` and ``features``), ([N] camera z of the
+        centres, metres).
     """
     z = inp.means @ inp.viewmat[2, :3] + inp.viewmat[2, 3]
-    colors = torch.cat([inp.features, z[:, None], (z * z)[:, None]], dim=1).float()
+    depth = [z[:, None], (z * z)[:, None]] if squared else [z[:, None]]
+    colors = torch.cat([inp.features, *depth], dim=1).float()
     return colors, z
 
 
@@ -64,11 +70,12 @@ def distortion_from_moments(alpha: Tensor, depth: Tensor, depth_sq: Tensor) -> T
     return torch.clamp(alpha * depth_sq - depth * depth, min=0.0)
 
 
-def rasterize_gsplat(inp: SurfelInputs) -> SurfelOutput:
+def rasterize_gsplat(inp: SurfelInputs, distortion: bool = True) -> SurfelOutput:
     """Render ``inp`` (CUDA tensors) with ``gsplat.rasterization_2dgs``; returns a SurfelOutput.
 
     Differentiable with respect to the means, quats, scales, opacities and features, as the
-    other backends. ``meta["boxes"]`` holds gsplat's screen boxes (centre +- its radii).
+    other backends. ``meta["boxes"]`` holds gsplat's screen boxes (centre +- its radii). Without
+    ``distortion`` the z squared channel is not composited and the distortion is zero.
     """
     from octosplat_surfel2d.rasterizer import SurfelOutput
 
@@ -77,7 +84,7 @@ def rasterize_gsplat(inp: SurfelInputs) -> SurfelOutput:
         raise RuntimeError("gsplat is not importable")
     dtype = inp.means.dtype
     n, d = inp.num_surfels, inp.features.shape[1]
-    colors, z = gsplat_colors(inp)
+    colors, z = gsplat_colors(inp, squared=distortion)
     # gsplat's surfels carry three scales; the third (the normal's) is not used by its kernels
     scales = torch.cat([inp.scales, torch.ones_like(inp.scales[:, :1])], dim=1).float()
     viewmat = inp.viewmat.float()
@@ -101,7 +108,10 @@ def rasterize_gsplat(inp: SurfelInputs) -> SurfelOutput:
     renders, alpha = renders[0], alphas[0, ..., 0]
     # gsplat turns its camera-frame normals into the world frame; undo it: n_cam = R_cw n_world
     normals = torch.einsum("ij,hwj->hwi", viewmat[:3, :3], normals_world[0])
-    depth, depth_sq = renders[..., d], renders[..., d + 1]
+    depth = renders[..., d]
+    dist = (
+        distortion_from_moments(alpha, depth, renders[..., d + 1]) if distortion else torch.zeros_like(depth)
+    )
     radii = meta["radii"][0]
     if radii.ndim == 1:
         radii = radii[:, None].expand(n, 2)
@@ -131,6 +141,6 @@ def rasterize_gsplat(inp: SurfelInputs) -> SurfelOutput:
         depth=depth.to(dtype),
         alpha=alpha.to(dtype),
         normals=normals.to(dtype),
-        distortion=distortion_from_moments(alpha, depth, depth_sq).to(dtype),
+        distortion=dist.to(dtype),
         meta=out_meta,
     )
